@@ -1,0 +1,24 @@
+# Two entry points: `make demo` (the cart-pole ICL demo on the CPU) and `make test`.
+# Both create the environment in .venv if it is missing; torch and all dependencies are pinned
+# in constraints.txt (torch 2.13.0 CPU build).
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test install clean-venv
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/l2world demo $(DEMO_ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(TEST_ARGS)
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,153 @@
+"""The ``l2world`` command line: one subcommand per stage; logic lives in the package."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from l2world import __version__
+
+
+def _generate(a):
+    from l2world.data.generate import generate_cartpole
+    path = generate_cartpole(a.dataset, a.out, a.scale, a.seed, a.workers,
+                             progress=not a.no_progress)
+    print(f"dataset ready: {path}")
+
+
+def _train_config(a):
+    from l2world.config import build
+    from l2world.train.config import PRESETS, TrainConfig
+    presets = [p for item in a.preset for p in item.split(",") if p]
+    overrides = list(a.set)
+    for flag, key in ((a.max_steps, "max_steps"), (a.epochs, "epochs"), (a.threads, "threads")):
+        if flag is not None:
+            overrides.append(f"{key}={flag}")
+    if a.compile:
+        overrides.append("compile=true")
+    return build(TrainConfig, PRESETS, presets, overrides)
+
+
+def _train(a):
+    from l2world.train.trainer import train
+    path = train(_train_config(a), a.dataset, a.out, progress=not a.no_progress)
+    print(f"run ready: {path}")
+
+
+def _evaluate(a):
+    from l2world.eval.evaluate import evaluate
+    for ds in a.dataset:
+        path = evaluate(a.run, ds, a.out, batch_size=a.batch_size, checkpoint=a.checkpoint,
+                        progress=not a.no_progress)
+        print(f"results: {path}")
+
+
+def _report(a):
+    from l2world.report.report import report
+    print(f"report: {report(a.results, a.out)}")
+
+
+def _demo(a):
+    from l2world.demo import demo
+    demo(a.out, a.scale, a.eval_scale, [p for i in a.preset for p in i.split(",")], a.set,
+         a.seed, a.workers, progress=not a.no_progress)
+
+
+def _bench(a):
+    from l2world.bench.run import run_bench
+    result = run_bench(a.what, a)
+    text = json.dumps(result, indent=1)
+    print(text)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text + "\n")
+
+
+def parser() -> argparse.ArgumentParser:
+    from l2world.data.cartpole import SETS
+    from l2world.train.config import PRESETS
+    p = argparse.ArgumentParser(prog="l2world", description=__doc__)
+    p.add_argument("--version", action="version", version=f"l2world {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="generate a dataset")
+    g.add_argument("kind", choices=["cartpole"], help="environment family")
+    g.add_argument("--dataset", required=True, metavar="NAME",
+                   help=f"dataset name: {', '.join(SETS)}")
+    g.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    g.add_argument("--scale", type=float, default=1.0,
+                   help="fraction of the paper's trajectory count (never below 1 per env)")
+    g.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    g.add_argument("--seed", type=int, default=0, help="global seed (environments, data)")
+    g.set_defaults(func=_generate)
+
+    t = sub.add_parser("train", help="train a world model on a dataset")
+    t.add_argument("--dataset", required=True, metavar="DIR")
+    t.add_argument("--out", required=True, metavar="RUN", help="run directory (resumes if it exists)")
+    t.add_argument("--preset", nargs="+", default=["cartpole"],
+                   help=f"stacked presets, later win: {', '.join(PRESETS)}")
+    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override config fields (see TrainConfig)")
+    t.add_argument("--max-steps", type=int, help="optimizer steps budget")
+    t.add_argument("--epochs", type=float, help="epochs budget (if max_steps is 0)")
+    t.add_argument("--threads", type=int, help="torch threads")
+    t.add_argument("--compile", action="store_true", help="torch.compile the model")
+    t.set_defaults(func=_train)
+
+    e = sub.add_parser("evaluate", help="one-step error vs context length on eval sets")
+    e.add_argument("--run", required=True, metavar="RUN")
+    e.add_argument("--dataset", required=True, nargs="+", metavar="EVALDIR")
+    e.add_argument("--out", required=True, metavar="RESULTS", help="results directory")
+    e.add_argument("--checkpoint", help="a checkpoint file other than RUN/ckpt.pt")
+    e.add_argument("--batch-size", type=int, default=512, help="trajectories per batch")
+    e.set_defaults(func=_evaluate)
+
+    r = sub.add_parser("report", help="figures and tables from results files")
+    r.add_argument("results", nargs="+", help="results files or directories")
+    r.add_argument("--out", required=True, metavar="DIR")
+    r.set_defaults(func=_report)
+
+    d = sub.add_parser("demo", help="the cart-pole ICL demo, end to end on the CPU")
+    d.add_argument("--out", default="demo-out", metavar="DIR")
+    d.add_argument("--scale", type=float, default=1 / 16, help="training-set scale")
+    d.add_argument("--eval-scale", type=float, default=0.5, help="evaluation-set scale")
+    d.add_argument("--preset", nargs="+", default=["cartpole", "cpu"])
+    d.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--workers", type=int, default=2)
+    d.set_defaults(func=_demo)
+
+    b = sub.add_parser("bench", help="benchmarks; print and write JSON")
+    b.add_argument("what", choices=["generate", "gsa", "train"])
+    b.add_argument("--out", help="write the JSON here")
+    b.add_argument("--scale", type=float, default=1.0, help="generate: dataset scale")
+    b.add_argument("--workers", type=int, default=2, help="generate: workers")
+    b.add_argument("--steps", type=int, default=20, help="train: timed steps")
+    b.add_argument("--preset", nargs="+", default=["cartpole"], help="train: presets")
+    b.set_defaults(func=_bench)
+
+    for sp in (g, t, e, r, d):
+        sp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv=None) -> int:
+    from l2world.config import ConfigError
+    from l2world.data.format import DatasetError
+    from l2world.train.trainer import RunError
+    args = parser().parse_args(argv)
+    try:
+        args.func(args)
+    except (ConfigError, DatasetError, RunError, ValueError, FileNotFoundError) as e:
+        print(f"l2world {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as e:
+        print(f"l2world {args.command}: interrupted{': ' + str(e) if str(e) else ''}",
+              file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

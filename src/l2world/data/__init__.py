@@ -1,0 +1,1 @@
+"""Datasets: generation, on-disk format (docs/datasets.md) and readers."""

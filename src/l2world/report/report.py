@@ -1,0 +1,131 @@
+"""``l2world report``: figures (PNG) and a Markdown table built from results files alone."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  # noqa: E402
+from l2world.eval.results import read_results, result_files  # noqa: E402
+
+DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]
+TITLES = {"eval-seen-4envs": "Seen (4-envs' environments)", "eval-scope1": "Unseen, Scope 1",
+          "eval-scope2": "Unseen, Scope 2"}
+TRAIN_ORDER = ["1-env", "4-envs", "16-envs", "8k-envs-scope1", "8k-envs-scope12"]
+RANGES = [(1, 1), (2, 10), (11, 100), (101, 10**9)]
+
+
+def _ordered(values, order):
+    values = list(dict.fromkeys(values))
+    return [v for v in order if v in values] + [v for v in values if v not in order]
+
+
+def _colours(models):
+    cmap = plt.get_cmap("tab10")
+    return {m: cmap(i % 10) for i, m in enumerate(models)}
+
+
+def plot_error_vs_context(curves, path: Path) -> None:
+    datasets = _ordered([c["dataset"] for c in curves], DATASET_ORDER)
+    models = _ordered([c["train_set"] for c in curves], TRAIN_ORDER)
+    col = _colours(models)
+    fig, axes = plt.subplots(1, len(datasets), figsize=(4.6 * len(datasets), 3.8), sharey=True,
+                             squeeze=False)
+    for ax, ds in zip(axes[0], datasets):
+        for c in sorted((c for c in curves if c["dataset"] == ds),
+                        key=lambda c: models.index(c["train_set"])):
+            lo = np.clip(c["mean"] - c["ci"], 1e-12, None)
+            ax.plot(c["T"], c["mean"], marker="o", ms=3, color=col[c["train_set"]],
+                    label=f"{c['train_set']} ({c['model']})")
+            ax.fill_between(c["T"], lo, c["mean"] + c["ci"], color=col[c["train_set"]], alpha=0.2)
+        ax.set(xscale="log", yscale="log", xlabel="context length T",
+               title=TITLES.get(ds, ds))
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("one-step error (normalised MSE)")
+    axes[0][-1].legend(title="training set", fontsize=8)
+    fig.suptitle("Cart-pole world models: prediction error vs context (mean, 95% CI over envs)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_bme(pairs, path: Path) -> None:
+    pairs = [p for p in pairs if len(p["bme"]) and not p["seen"].all()]
+    if not pairs:
+        return
+    datasets = _ordered([p["dataset"] for p in pairs], DATASET_ORDER)
+    models = _ordered([p["train_set"] for p in pairs], TRAIN_ORDER)
+    col = _colours(models)
+    fig, axes = plt.subplots(1, len(datasets), figsize=(4.4 * len(datasets), 4.2), squeeze=False)
+    for ax, ds in zip(axes[0], datasets):
+        lim = []
+        for p in (p for p in pairs if p["dataset"] == ds):
+            x, y = np.clip(p["bme"], 1e-9, None), p["error"]
+            ax.scatter(x, y, s=9, alpha=0.6, color=col[p["train_set"]], label=p["train_set"])
+            lim += [x.min(), x.max(), y.min(), y.max()]
+        lo, hi = min(lim) / 2, max(lim) * 2
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="error = BME")
+        ax.set(xscale="log", yscale="log", xlim=(lo, hi), ylim=(lo, hi),
+               xlabel="best-matching error (BME)", ylabel="model error at T > 100",
+               title=TITLES.get(ds, ds))
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _fmt(mean, ci):
+    return f"{mean:.3g} ± {ci:.2g}"
+
+
+def table(res) -> str:
+    cells = {r: error_in_range(res, *r) for r in RANGES}
+    keys = sorted({k for c in cells.values() for k in c},
+                  key=lambda k: (_ordered([k[2]], DATASET_ORDER)[0] not in DATASET_ORDER,
+                                 DATASET_ORDER.index(k[2]) if k[2] in DATASET_ORDER else 0,
+                                 TRAIN_ORDER.index(k[1]) if k[1] in TRAIN_ORDER else 99, k[0]))
+    head = ["dataset", "training set", "model"] + [
+        f"T={a}" if a == b else (f"T={a}-{b}" if b < 10**9 else f"T>={a}") for a, b in RANGES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for k in keys:
+        row = [k[2], k[1], k[0]] + [_fmt(*cells[r][k][:2]) if k in cells[r] else "" for r in RANGES]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def bme_table(pairs) -> str:
+    lines = ["| dataset | training set | model | envs | mean BME | mean error T>100 | "
+             "fraction of envs with error < BME |", "|---|---|---|---|---|---|---|"]
+    for p in pairs:
+        if not len(p["bme"]) or p["seen"].all():
+            continue
+        below = float(np.mean(p["error"] < p["bme"]))
+        lines.append(f"| {p['dataset']} | {p['train_set']} | {p['model']} | {len(p['bme'])} | "
+                     f"{p['bme'].mean():.3g} | {p['error'].mean():.3g} | {below:.2f} |")
+    return "\n".join(lines)
+
+
+def report(results, out: str | Path) -> Path:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = result_files(results)
+    res = read_results(files)
+    curves = error_vs_context(res)
+    pairs = bme_pairs(res)
+    plot_error_vs_context(curves, out / "error_vs_context.png")
+    plot_bme(pairs, out / "bme.png")
+    md = ["# l2world report: in-context learning of cart-pole world models", "",
+          "Built from: " + ", ".join(f"`{f}`" for f in files), "",
+          "One-step prediction error of o_{T+1} (MSE in normalised units, docs/metrics.md) "
+          "after a context of T steps; mean ± 95% CI over environments.", "",
+          "![error vs context](error_vs_context.png)", "", table(res), "",
+          "## Best-matching error (unseen environments)", "",
+          "![BME](bme.png)", "", bme_table(pairs), ""]
+    (out / "report.md").write_text("\n".join(md))
+    return out / "report.md"
