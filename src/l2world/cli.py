@@ -133,13 +133,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from l2world.config import ConfigError
-    from l2world.data.format import DatasetError
-    from l2world.train.trainer import RunError
+    from l2world.errors import L2WorldError
     args = parser().parse_args(argv)
     try:
         args.func(args)
-    except (ConfigError, DatasetError, RunError, ValueError, FileNotFoundError) as e:
+    except (L2WorldError, ValueError, FileNotFoundError) as e:
         print(f"l2world {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:

@@ -8,8 +8,10 @@ import json
 import typing
 from typing import Sequence
 
+from l2world.errors import L2WorldError
 
-class ConfigError(ValueError):
+
+class ConfigError(L2WorldError, ValueError):
     """A preset name, key or value that the config does not accept."""
 
 

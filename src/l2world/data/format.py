@@ -27,11 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from l2world.errors import L2WorldError
+
 FORMAT = "l2world-dataset"
 SCHEMA_VERSION = 1
 
 
-class DatasetError(Exception):
+class DatasetError(L2WorldError):
     """A dataset on disk is missing, corrupt, of another kind, or not what was asked for."""
 
 

@@ -25,11 +25,11 @@ import torch.nn as nn
 
 from l2world.models.sequence import SequenceConfig, SequenceModel
 
-# Per-dimension scale of (x, x_dot, theta, theta_dot): roughly the standard deviation of each
-# dimension under the noisy expert on Scope 1+2 (measured with `l2world bench obs-stats`,
-# docs/metrics.md), rounded and then fixed so results never depend on a dataset.
+# Per-dimension scale of (x, x_dot, theta, theta_dot): the standard deviation of each dimension
+# under the noisy expert on 8k-envs-scope12 (0.27, 0.40, 0.055, 0.45; command in
+# docs/metrics.md), rounded and then fixed so that errors never depend on a dataset.
 OBS_MEAN = (0.0, 0.0, 0.0, 0.0)
-OBS_SCALE = (0.5, 0.5, 0.05, 0.5)
+OBS_SCALE = (0.3, 0.4, 0.05, 0.4)
 
 
 @dataclass(frozen=True)

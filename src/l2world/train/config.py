@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from l2world.models.world_model import WorldModelConfig
-
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -34,7 +32,8 @@ class TrainConfig:
     ckpt_every: int = 200  # steps between checkpoints (also saved at the end and on SIGINT/TERM)
     keep_every: int = 0  # also keep a snapshot every N steps (early-stage checkpoints); 0 = off
 
-    def model_config(self) -> WorldModelConfig:
+    def model_config(self):
+        from l2world.models.world_model import WorldModelConfig  # keeps torch out of `generate`
         names = {f.name for f in fields(WorldModelConfig)}
         return WorldModelConfig(**{k: getattr(self, k) for k in names if hasattr(self, k)})
 

@@ -19,13 +19,14 @@ from tqdm import tqdm
 
 from l2world import __version__
 from l2world.config import diff, to_dict
+from l2world.errors import L2WorldError
 from l2world.data.format import ShardedDataset, read_json, write_json_atomic
 from l2world.models.world_model import RawWorldModel, next_step_targets
 from l2world.train.config import TrainConfig
 from l2world.train.data import BatchOrder, gather, to_tensors
 
 
-class RunError(Exception):
+class RunError(L2WorldError):
     """A run directory that cannot be (re)used as asked, or a checkpoint that does not fit."""
 
 

@@ -1,0 +1,96 @@
+"""``l2world bench``: speed measurements written as JSON (numbers quoted in docs/benchmarks.md)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+def machine() -> dict:
+    import torch
+    cpu = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((l.split(":", 1)[1].strip() for l in f if l.startswith("model name")), "")
+    except OSError:
+        pass
+    return {"cpu": cpu or platform.processor(), "cores": os.cpu_count(),
+            "python": platform.python_version(), "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads()}
+
+
+def bench_generate(name: str = "8k-envs-scope12", scale: float = 1.0, workers: int = 2) -> dict:
+    from l2world.data.generate import generate_cartpole
+    tmp = Path(tempfile.mkdtemp(prefix="l2world-bench-"))
+    try:
+        t0 = time.perf_counter()
+        root = generate_cartpole(name, tmp / name, scale, 0, workers, progress=False)
+        seconds = time.perf_counter() - t0
+        import json
+        steps = json.loads((root / "manifest.json").read_text())["config"]["n_steps"]
+        size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"dataset": name, "scale": scale, "workers": workers, "steps": steps,
+            "seconds": round(seconds, 2), "steps_per_s": round(steps / seconds),
+            "bytes": size}
+
+
+def bench_train(presets=("cartpole",), steps: int = 20, compile_modes=(False, True)) -> dict:
+    """Training-step throughput (tokens/s, forward + backward + AdamW) on random trajectories
+    shaped like cart-pole data, eager vs torch.compile, measured in the same run."""
+    import torch
+
+    from l2world.config import build
+    from l2world.models.world_model import RawWorldModel, next_step_targets
+    from l2world.train.config import PRESETS, TrainConfig
+    cfg = build(TrainConfig, PRESETS, presets)
+    B, T = cfg.batch_size, 200
+    g = torch.Generator().manual_seed(0)
+    obs = torch.randn(B, T, 4, generator=g) * 0.1
+    action = torch.randint(0, 2, (B, T), generator=g)
+    reset = torch.zeros(B, T, dtype=torch.bool)
+    term = torch.zeros(B, T, dtype=torch.bool)
+    out = {"presets": list(presets), "batch_size": B, "seq_len": T, "steps": steps}
+    for comp in compile_modes:
+        torch.manual_seed(0)
+        model = RawWorldModel(cfg.model_config())
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+        fwd = torch.compile(model) if comp else model
+
+        def one_step():
+            target, valid = next_step_targets(model, obs, term)
+            pred, _ = fwd(obs[:, :-1], action[:, :-1], reset[:, :-1])
+            loss = (((pred - target) ** 2).mean(-1) * valid).sum() / valid.sum()
+            loss.backward()
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+
+        t0 = time.perf_counter()
+        one_step()
+        one_step()
+        warm = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            one_step()
+        dt = time.perf_counter() - t0
+        out["compile" if comp else "eager"] = {
+            "tokens_per_s": round(B * (T - 1) * steps / dt), "s_per_step": round(dt / steps, 4),
+            "warmup_s": round(warm, 2)}
+    return out
+
+
+def run_bench(what: str, args) -> dict:
+    result = {"bench": what, "machine": machine(), "time": time.strftime("%Y-%m-%d %H:%M:%S")}
+    if what == "generate":
+        result.update(bench_generate(scale=args.scale, workers=args.workers))
+    elif what == "train":
+        result.update(bench_train([p for i in args.preset for p in i.split(",")], args.steps))
+    elif what == "gsa":
+        from l2world.bench.gsa import bench_gsa
+        result.update(bench_gsa())
+    return result

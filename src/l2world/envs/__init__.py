@@ -1,0 +1,54 @@
+"""Environments: cart-poles with randomised physics, their scopes, and a per-task expert."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from l2world.envs.cartpole import (
+    PARAM_NAMES,
+    CartPoleParams,
+    RandomCartPoleEnv,
+    cartpole_step,
+    cartpole_terminated,
+    check_params,
+    params_env_id,
+)
+from l2world.envs.expert import behaviour_action, expert_action, lqr_gains
+from l2world.envs.scopes import SCOPES, Scope, get_scope, in_scope, sample_params
+from l2world.envs.vector_cartpole import VectorCartPole
+
+ENV_ID = "l2world/RandomCartPole-v0"
+
+
+def register_envs() -> None:
+    """Register `l2world/RandomCartPole-v0` with Gymnasium; calling it again does nothing."""
+    if ENV_ID in gym.registry:
+        return
+    gym.register(
+        id=ENV_ID,
+        entry_point="l2world.envs.cartpole:RandomCartPoleEnv",
+        max_episode_steps=500,  # as CartPole-v1
+        reward_threshold=475.0,
+    )
+
+
+__all__ = [
+    "ENV_ID",
+    "PARAM_NAMES",
+    "SCOPES",
+    "CartPoleParams",
+    "RandomCartPoleEnv",
+    "Scope",
+    "VectorCartPole",
+    "behaviour_action",
+    "cartpole_step",
+    "cartpole_terminated",
+    "check_params",
+    "expert_action",
+    "get_scope",
+    "in_scope",
+    "lqr_gains",
+    "params_env_id",
+    "register_envs",
+    "sample_params",
+]
