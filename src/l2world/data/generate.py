@@ -120,9 +120,10 @@ def get_scope(spec) -> str:
     return cartpole.get_spec(spec.env_source).scope
 
 
-def load_env_table(root: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """(env ids [E], params [E, 4]) of a dataset directory, from its envs.json."""
-    envs = read_json(Path(root) / "envs.json")["envs"]
+def load_env_table(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(env ids [E], params [E, 4]) from an envs.json file or a dataset directory holding one."""
+    path = Path(path)
+    envs = read_json(path / "envs.json" if path.is_dir() else path)["envs"]
     ids = np.array([e["id"] for e in envs], dtype=np.int64)
     params = np.array([[e["gravity"], e["masscart"], e["masspole"], e["length"]] for e in envs])
     return ids, params

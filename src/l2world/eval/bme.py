@@ -35,14 +35,25 @@ def simulator_errors(s, a, s1, params: np.ndarray, chunk: int = 512) -> np.ndarr
 
 
 def best_matching_error(obs, action, terminated, env_index, train_params,
-                        max_transitions: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per evaluation env (unique values of env_index [N]): (env values, BME, best training env)."""
+                        max_transitions: int = 256, screen_transitions: int = 32,
+                        candidates: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per evaluation env (unique values of env_index [N]): (env values, BME, best training env).
+
+    With many training envs, each is first scored on ``screen_transitions`` transitions and
+    only the best ``candidates`` are scored on all ``max_transitions``; with at most
+    ``candidates`` training envs (1-env, 4-envs, 16-envs) the search is exhaustive.
+    """
     envs = np.unique(env_index)
     bme, best = np.empty(len(envs)), np.empty(len(envs), dtype=np.int64)
     for i, e in enumerate(envs):
         rows = env_index == e
         s, a, s1 = transitions(obs[rows], action[rows], terminated[rows], max_transitions)
-        err = simulator_errors(s, a, s1, train_params)
-        best[i] = int(np.argmin(err))
-        bme[i] = err[best[i]]
+        pool = np.arange(len(train_params))
+        if len(pool) > candidates:
+            n = screen_transitions
+            screen = simulator_errors(s[:n], a[:n], s1[:n], train_params)
+            pool = np.argsort(screen)[:candidates]
+        err = simulator_errors(s, a, s1, train_params[pool])
+        best[i] = pool[int(np.argmin(err))]
+        bme[i] = err.min()
     return envs, bme, best

@@ -61,9 +61,7 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
     if ds.manifest["split"] != "eval":
         print(f"note: {dataset} is a training set ({ds.manifest['name']}), evaluating anyway")
     name, train_set, ds_name = run.name, meta["dataset"]["name"], ds.manifest["name"]
-    train_ids, train_params = load_env_table(run / "train_envs.json"
-                                             if (run / "train_envs.json").exists() else
-                                             meta["dataset"]["path"])
+    train_ids, train_params = load_env_table(run / "train_envs.json")
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}__{ds_name}.csv.gz"
     t0 = time.perf_counter()

@@ -204,6 +204,6 @@ def _accumulate(fwd, model: RawWorldModel, b: dict, segment: int) -> float:
         err = ((pred - target[:, a:e]) ** 2).mean(-1)
         loss = (err * valid[:, a:e]).sum() / n_valid
         loss.backward()
-        total += float(loss)
+        total += loss.item()
         state = [tuple(s.detach() for s in layer) for layer in state]
     return total

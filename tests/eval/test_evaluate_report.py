@@ -1,0 +1,96 @@
+import numpy as np
+import pytest
+import torch
+
+from helpers import tiny_config, tiny_dataset
+from l2world.data.format import ShardedDataset
+from l2world.eval.aggregate import error_vs_context, log_bins, mean_ci
+from l2world.eval.bme import best_matching_error
+from l2world.eval.evaluate import evaluate, load_run, one_step_errors
+from l2world.eval.results import read_results
+from l2world.report.report import report
+from l2world.train.trainer import train
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e")
+    train_data = tiny_dataset(root)
+    seen = tiny_dataset(root, "eval-seen-4envs", scale=1 / 64)  # 4 per env
+    unseen = tiny_dataset(root, "eval-scope2", scale=1 / 4)  # 256 envs, 1 each
+    run = train(tiny_config(max_steps=3), train_data, root / "runs" / "tiny4", progress=False)
+    return root, run, seen, unseen
+
+
+def test_rows_cover_every_valid_position_and_mark_seen(setup):
+    root, run, seen, unseen = setup
+    res_dir = root / "results"
+    for ds in (seen, unseen):
+        evaluate(run, ds, res_dir, batch_size=64, progress=False)
+    res = read_results(sorted(res_dir.glob("*.csv.gz")))
+    for ds_path, flag in ((seen, 1), (unseen, 0)):
+        ds = ShardedDataset(ds_path)
+        name = ds.manifest["name"]
+        rows = (res["dataset"] == name) & (res["metric"] == "mse")
+        term = ds.column("terminated")[:, :-1]
+        assert rows.sum() == (~term).sum()
+        assert (res["seen"][rows] == flag).all()
+        t = res["t"][rows]
+        assert t.min() == 1 and t.max() == 199
+        assert np.isfinite(res["value"][rows]).all() and (res["value"][rows] >= 0).all()
+        b = (res["dataset"] == name) & (res["metric"] == "bme")
+        assert b.sum() == ds.manifest["config"]["n_envs"]
+    bme_seen = res["value"][(res["dataset"] == "eval-seen-4envs") & (res["metric"] == "bme")]
+    assert bme_seen.max() < 1e-8  # the true simulator is among the training envs
+    bme_unseen = res["value"][(res["dataset"] == "eval-scope2") & (res["metric"] == "bme")]
+    assert bme_unseen.min() > 1e-6
+
+
+def test_recurrent_errors_equal_chunk_forward(setup):
+    _, run, seen, _ = setup
+    model, _ = load_run(run)
+    ds = ShardedDataset(seen)
+    w = [ds.window(i) for i in range(3)]
+    obs, act, rst, term = (np.stack([x[k] for x in w]) for k in
+                           ("obs", "action", "reset", "terminated"))
+    err = one_step_errors(model, obs, act, rst, term)
+    with torch.no_grad():
+        pred, _ = model(*map(torch.from_numpy, (obs, act, rst)))
+    ref = ((pred[:, :-1] - model.normalise(torch.from_numpy(obs[:, 1:]))) ** 2).mean(-1).numpy()
+    ok = ~term[:, :-1]
+    np.testing.assert_allclose(err[ok], ref[ok], rtol=1e-4, atol=1e-7)
+    assert np.isnan(err[~ok]).all()
+
+
+def test_bme_picks_the_true_env():
+    rng = np.random.default_rng(0)
+    from l2world.data.cartpole import rollout
+    from l2world.envs.scopes import sample_params
+    params = sample_params("scope12", 5, rng)
+    data = rollout(params, np.full(5, 0.5), rng, traj_len=60)
+    envs, bme, best = best_matching_error(data["obs"], data["action"], data["terminated"],
+                                          np.arange(5), params[::-1].copy())
+    assert np.array_equal(best, np.arange(5)[::-1]) and bme.max() < 1e-8
+
+
+def test_aggregation_bins_and_ci():
+    edges = log_bins(199)
+    assert edges[0] == 1 and edges[-1] == 200 and np.all(np.diff(edges) > 0)
+    mu, half = mean_ci(np.array([1.0, 2.0, 3.0]))
+    assert mu == 2.0 and half == pytest.approx(4.303 * 1 / np.sqrt(3), rel=1e-3)
+    res = {"model": np.array(["m"] * 4, dtype=object), "train_set": np.array(["s"] * 4, dtype=object),
+           "dataset": np.array(["d"] * 4, dtype=object), "metric": np.array(["mse"] * 4, dtype=object),
+           "env_id": np.array([1, 1, 1, 2]), "seen": np.zeros(4), "trajectory": np.arange(4),
+           "t": np.array([1, 1, 1, 1]), "value": np.array([1.0, 3.0, 2.0, 10.0])}
+    (c,) = error_vs_context(res)
+    assert c["mean"][0] == pytest.approx(6.0)  # mean of env means (2, 10), not of rows (4)
+    assert c["n_envs"][0] == 2
+
+
+def test_report_from_results_only(setup):
+    root, *_ = setup
+    out = report([root / "results"], root / "report")
+    text = out.read_text()
+    assert "eval-scope2" in text and "| dataset |" in text
+    for png in ("error_vs_context.png", "bme.png"):
+        assert (root / "report" / png).stat().st_size > 10_000
