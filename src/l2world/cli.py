@@ -39,7 +39,7 @@ def _evaluate(a):
     from l2world.eval.evaluate import evaluate
     for ds in a.dataset:
         path = evaluate(a.run, ds, a.out, batch_size=a.batch_size, checkpoint=a.checkpoint,
-                        progress=not a.no_progress)
+                        device=a.device, progress=not a.no_progress)
         print(f"results: {path}")
 
 
@@ -101,6 +101,7 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, metavar="RESULTS", help="results directory")
     e.add_argument("--checkpoint", help="a checkpoint file other than RUN/ckpt.pt")
     e.add_argument("--batch-size", type=int, default=512, help="trajectories per batch")
+    e.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     e.set_defaults(func=_evaluate)
 
     r = sub.add_parser("report", help="figures and tables from results files")

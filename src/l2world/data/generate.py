@@ -7,7 +7,6 @@ number of workers. Finished shards are kept across runs; partial ones are redone
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import time
 from pathlib import Path
 
@@ -74,7 +73,8 @@ def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int 
     envs = [{"index": i, "id": int(e), **dict(zip(("gravity", "masscart", "masspole", "length"),
                                                   map(float, p)))}
             for i, (e, p) in enumerate(zip(ids, table))]
-    write_json_atomic(root / "envs.json", {"scope": get_scope(spec), "envs": envs})
+    scope = cartpole.get_spec(spec.env_source).scope
+    write_json_atomic(root / "envs.json", {"scope": scope, "envs": envs})
     overlap = cartpole.overlap_with_training_sets(ids, seed)
     if spec.unseen and any(overlap.values()):
         raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
@@ -116,10 +116,6 @@ def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int 
     return root
 
 
-def get_scope(spec) -> str:
-    return cartpole.get_spec(spec.env_source).scope
-
-
 def load_env_table(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(env ids [E], params [E, 4]) from an envs.json file or a dataset directory holding one."""
     path = Path(path)
@@ -127,7 +123,3 @@ def load_env_table(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     ids = np.array([e["id"] for e in envs], dtype=np.int64)
     params = np.array([[e["gravity"], e["masscart"], e["masspole"], e["length"]] for e in envs])
     return ids, params
-
-
-def cpu_count() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

@@ -18,10 +18,10 @@ from l2world.eval.bme import best_matching_error
 from l2world.eval.results import write_rows
 from l2world.models.world_model import RawWorldModel, WorldModelConfig
 from l2world.train.data import gather
-from l2world.train.trainer import RunError, load_checkpoint
+from l2world.train.trainer import RunError, load_checkpoint, resolve_device
 
 
-def load_run(run: str | Path, checkpoint: str | Path | None = None):
+def load_run(run: str | Path, checkpoint: str | Path | None = None, device: str = "cpu"):
     """(model in eval mode, run meta) of a run directory."""
     run = Path(run)
     cpath = run / "config.json"
@@ -33,30 +33,31 @@ def load_run(run: str | Path, checkpoint: str | Path | None = None):
         raise RunError(f"{ckpt}: no checkpoint (has the run trained yet?)")
     model = RawWorldModel(WorldModelConfig(**meta["model"]))
     load_checkpoint(ckpt, model)
-    return model.eval(), meta
+    return model.to(resolve_device(device)).eval(), meta
 
 
 @torch.no_grad()
 def one_step_errors(model: RawWorldModel, obs, action, reset, terminated) -> np.ndarray:
     """Normalised MSE [N, T-1] of the recurrent one-step prediction of o_{t+1}; NaN where the
     step ended an episode (no successor in the data)."""
-    obs_t, act_t, reset_t = map(torch.from_numpy, (obs, action, reset))
+    dev = next(model.parameters()).device
+    obs_t, act_t, reset_t = (torch.from_numpy(x).to(dev) for x in (obs, action, reset))
     target = model.normalise(obs_t[:, 1:])
-    err = torch.empty(obs.shape[0], obs.shape[1] - 1)
+    err = torch.empty(obs.shape[0], obs.shape[1] - 1, device=dev)
     state = None
     for t in range(obs.shape[1] - 1):
         pred, state = model.step(obs_t[:, t], act_t[:, t], reset_t[:, t], state)
         err[:, t] = ((pred - target[:, t]) ** 2).mean(-1)
-    err = err.numpy().astype(np.float64)
+    err = err.cpu().numpy().astype(np.float64)
     err[terminated[:, :-1]] = np.nan
     return err
 
 
 def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: int = 512,
              checkpoint: str | Path | None = None, bme_transitions: int = 256,
-             progress: bool = True) -> Path:
+             device: str = "cpu", progress: bool = True) -> Path:
     run, out = Path(run), Path(out)
-    model, meta = load_run(run, checkpoint)
+    model, meta = load_run(run, checkpoint, device)
     ds = ShardedDataset(dataset, kind="cartpole")
     if ds.manifest["split"] != "eval":
         print(f"note: {dataset} is a training set ({ds.manifest['name']}), evaluating anyway")
@@ -65,7 +66,7 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}__{ds_name}.csv.gz"
     t0 = time.perf_counter()
-    all_env, all_obs, all_act, all_term = [], [], [], []
+    kept = []
     seen_ids = set(train_ids.tolist())
     mode = "wt"
     keys = ["obs", "action", "reset", "terminated", "env_id"]
@@ -82,11 +83,10 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
         context = np.broadcast_to(np.arange(1, T1 + 1), (n, T1))[rows]
         write_rows(path, name, train_set, ds_name, env, seen, traj, context, "mse", err[rows], mode)
         mode = "at"
-        all_env.append(b["env_id"]), all_obs.append(b["obs"]), all_act.append(b["action"])
-        all_term.append(b["terminated"])
-    envs, bme, best = best_matching_error(np.concatenate(all_obs), np.concatenate(all_act),
-                                          np.concatenate(all_term), np.concatenate(all_env),
-                                          train_params, bme_transitions)
+        kept.append({k: b[k] for k in ("obs", "action", "terminated", "env_id")})
+    cat = {k: np.concatenate([b[k] for b in kept]) for k in kept[0]}
+    envs, bme, best = best_matching_error(cat["obs"], cat["action"], cat["terminated"],
+                                          cat["env_id"], train_params, bme_transitions)
     seen = np.array([e in seen_ids for e in envs.tolist()])
     minus = -np.ones(len(envs), dtype=np.int64)
     write_rows(path, name, train_set, ds_name, envs, seen, minus, minus, "bme", bme, "at")

@@ -36,6 +36,9 @@ def plot_error_vs_context(curves, path: Path) -> None:
     col = _colours(models)
     fig, axes = plt.subplots(1, len(datasets), figsize=(4.6 * len(datasets), 3.8), sharey=True,
                              squeeze=False)
+    means = np.concatenate([c["mean"] for c in curves])
+    means = means[np.isfinite(means) & (means > 0)]
+    ylim = (means.min() / 3, means.max() * 3) if len(means) else None
     for ax, ds in zip(axes[0], datasets):
         for c in sorted((c for c in curves if c["dataset"] == ds),
                         key=lambda c: models.index(c["train_set"])):
@@ -43,7 +46,9 @@ def plot_error_vs_context(curves, path: Path) -> None:
             ax.plot(c["T"], c["mean"], marker="o", ms=3, color=col[c["train_set"]],
                     label=f"{c['train_set']} ({c['model']})")
             ax.fill_between(c["T"], lo, c["mean"] + c["ci"], color=col[c["train_set"]], alpha=0.2)
-        ax.set(xscale="log", yscale="log", xlabel="context length T",
+        # limits from the means: with few envs (the seen set has 4) the CI band is wide and
+        # would otherwise squash the curves
+        ax.set(xscale="log", yscale="log", xlabel="context length T", ylim=ylim,
                title=TITLES.get(ds, ds))
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("one-step error (normalised MSE)")

@@ -26,6 +26,7 @@ class TrainConfig:
     segment_len: int = 0  # block recurrence: segment length with the state carried; 0 = off
     # run
     seed: int = 0
+    device: str = "auto"  # "auto" (CUDA when available, else CPU), "cpu", "cuda", "cuda:N"
     threads: int = 0  # torch intra-op threads; 0 leaves torch's default
     compile: bool = False  # torch.compile the training step (measured: docs/benchmarks.md)
     log_every: int = 25  # steps between metric rows (JSONL, TensorBoard)

@@ -30,6 +30,10 @@ class RunError(L2WorldError):
     """A run directory that cannot be (re)used as asked, or a checkpoint that does not fit."""
 
 
+# Settings that do not change what a run computes: a run may resume with other values.
+RUNTIME_KEYS = ("device", "threads", "compile")
+
+
 def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
     if step < cfg.warmup_steps:
         return cfg.lr * (step + 1) / cfg.warmup_steps
@@ -41,6 +45,18 @@ def total_steps(cfg: TrainConfig, n_traj: int) -> int:
     if cfg.max_steps > 0:
         return cfg.max_steps
     return max(1, int(math.ceil(cfg.epochs * n_traj / cfg.batch_size)))
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise RunError(f"device {name!r} is not a torch device (use auto, cpu, cuda, cuda:N)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise RunError(f"device {name!r} asked for, but torch sees no CUDA device")
+    return dev
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -62,7 +78,8 @@ def prepare_run(out: Path, cfg: TrainConfig, ds_dir: Path, ds: ShardedDataset) -
     cpath = out / "config.json"
     if cpath.exists():
         old = read_json(cpath)
-        changes = {**diff(old.get("train", {}), meta["train"]),
+        changes = {**{k: v for k, v in diff(old.get("train", {}), meta["train"]).items()
+                      if k not in RUNTIME_KEYS},
                    **{f"dataset.{k}": v for k, v in
                       diff(old.get("dataset", {}), meta["dataset"]).items() if k != "path"}}
         if changes:
@@ -84,11 +101,6 @@ def load_checkpoint(path: Path, model: RawWorldModel) -> dict:
                        f"({diff(ckpt.get('model_config') or {}, model.config_dict())})")
     model.load_state_dict(ckpt["model"])
     return ckpt
-
-
-def masked_mse(pred, target, valid) -> torch.Tensor:
-    err = ((pred - target) ** 2).mean(-1)
-    return (err * valid).sum() / valid.sum().clamp_min(1)
 
 
 class _StopFlag:
@@ -121,7 +133,8 @@ def train(cfg: TrainConfig, dataset: str | Path, out: str | Path, progress: bool
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    model = RawWorldModel(cfg.model_config())
+    device = resolve_device(cfg.device)
+    model = RawWorldModel(cfg.model_config()).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     order = BatchOrder(len(ds), cfg.batch_size, cfg.seed)
     window_rng = np.random.default_rng([cfg.seed, 7])
@@ -157,7 +170,7 @@ def train(cfg: TrainConfig, dataset: str | Path, out: str | Path, progress: bool
             idx = order.next()
             starts = (window_rng.integers(0, traj_len - seq_len + 1, len(idx))
                       if seq_len < traj_len else None)
-            b = to_tensors(gather(ds, idx, starts, seq_len))
+            b = to_tensors(gather(ds, idx, starts, seq_len), device)
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, step, total)
             loss = _accumulate(fwd, model, b, cfg.segment_len or seq_len)
