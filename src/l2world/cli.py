@@ -126,6 +126,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, default=2, help="generate: workers")
     b.add_argument("--steps", type=int, default=20, help="train: timed steps")
     b.add_argument("--preset", nargs="+", default=["cartpole"], help="train: presets")
+    b.add_argument("--no-compile", action="store_true", help="train: eager only")
     b.set_defaults(func=_bench)
 
     for sp in (g, t, e, r, d):

@@ -89,7 +89,9 @@ def run_bench(what: str, args) -> dict:
     if what == "generate":
         result.update(bench_generate(scale=args.scale, workers=args.workers))
     elif what == "train":
-        result.update(bench_train([p for i in args.preset for p in i.split(",")], args.steps))
+        modes = (False,) if args.no_compile else (False, True)
+        result.update(bench_train([p for i in args.preset for p in i.split(",")], args.steps,
+                                  modes))
     elif what == "gsa":
         from l2world.bench.gsa import bench_gsa
         result.update(bench_gsa())

@@ -43,7 +43,7 @@ PRESETS: dict[str, dict] = {
     # Paper scale (appendix: D=128, L=4, d=4, l_M=64; batch 128, 100 epochs, 1e-4 -> 2.04e-5).
     "cartpole": {},
     # This machine: a smaller model and a step budget that trains in a few minutes on 2 cores.
-    "cpu": dict(d_model=64, n_layers=2, n_heads=4, n_slots=32, batch_size=32, max_steps=1500,
+    "cpu": dict(d_model=64, n_layers=2, n_heads=4, n_slots=32, batch_size=32, max_steps=600,
                 lr=2e-3, lr_final=1e-4, warmup_steps=100, log_every=25, ckpt_every=250),
     # Tests and smoke runs.
     "tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8, batch_size=4, max_steps=6,
