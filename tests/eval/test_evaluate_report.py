@@ -94,3 +94,17 @@ def test_report_from_results_only(setup):
     assert "eval-scope2" in text and "| dataset |" in text
     for png in ("error_vs_context.png", "bme.png"):
         assert (root / "report" / png).stat().st_size > 10_000
+
+
+def test_bme_screening_finds_the_exhaustive_minimum():
+    rng = np.random.default_rng(1)
+    from l2world.data.cartpole import rollout
+    from l2world.envs.scopes import sample_params
+    evals = sample_params("scope2", 6, rng)
+    data = rollout(evals, np.full(6, 0.5), rng, traj_len=100)
+    train_params = sample_params("scope12", 300, rng)
+    args = (data["obs"], data["action"], data["terminated"], np.arange(6), train_params)
+    _, fast, best_fast = best_matching_error(*args, candidates=16)
+    _, exact, best_exact = best_matching_error(*args, candidates=10**6)
+    assert np.array_equal(best_fast, best_exact)
+    np.testing.assert_array_equal(fast, exact)
