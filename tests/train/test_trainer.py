@@ -4,6 +4,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 
@@ -80,11 +81,26 @@ def test_checkpoint_from_another_config_is_refused(data, tmp_path):
         load_run(run, checkpoint=other / "ckpt.pt")
 
 
-def test_block_recurrence_matches_whole_window_gradients(data, tmp_path):
-    """With segments, the state is detached between them, so the loss is the same but the
-    gradients differ only through the cut; the step must still run and lower the loss."""
-    run = train(tiny_config(max_steps=4, segment_len=50), data, tmp_path / "seg", progress=False)
-    assert (run / "ckpt.pt").exists()
+def test_block_recurrence_carries_state_across_segments(data):
+    """Segments with the carried (detached) state give the same loss as one whole window;
+    the gradients differ only because backpropagation is truncated at the cuts."""
+    from l2world.data.format import ShardedDataset
+    from l2world.models.world_model import RawWorldModel
+    from l2world.train.data import gather, to_tensors
+    from l2world.train.trainer import _accumulate
+    ds = ShardedDataset(data)
+    b = to_tensors(gather(ds, np.arange(4), None, 200))
+    torch.manual_seed(0)
+    model = RawWorldModel(tiny_config().model_config())
+    losses, grads = [], []
+    for seg in (200, 50, 37):
+        model.zero_grad()
+        losses.append(_accumulate(model, model, b, seg))
+        grads.append(torch.cat([p.grad.flatten() for p in model.parameters()]))
+    assert losses[1] == pytest.approx(losses[0], rel=1e-5)
+    assert losses[2] == pytest.approx(losses[0], rel=1e-5)
+    assert not torch.equal(grads[0], grads[1])  # truncated BPTT: the cut changes gradients
+    assert all(torch.isfinite(g).all() for g in grads)
 
 
 def test_schedule_warms_up_then_decays_to_final():
