@@ -129,6 +129,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--no-compile", action="store_true", help="train: eager only")
     b.set_defaults(func=_bench)
 
+    from l2world.theory.cli import add_parser as add_theory_parser
+    add_theory_parser(sub)
+
     for sp in (g, t, e, r, d):
         sp.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p

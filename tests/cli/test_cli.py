@@ -121,3 +121,12 @@ def test_existing_dirs_are_not_overwritten(world, tmp_path):
 def test_missing_dataset_dir(tmp_path):
     p = run("train", "--dataset", tmp_path / "nope", "--out", tmp_path / "r")
     assert_one_line_error(p, "nope", "no such dataset directory")
+
+
+def test_theory_bounds_through_the_main_parser(tmp_path):
+    assert main(["theory", "bounds", "--preset", "tiny", "--out", str(tmp_path / "th"),
+                 "--no-progress"]) == 0
+    summary = json.loads((tmp_path / "th" / "summary.json").read_text())
+    assert summary and (tmp_path / "th" / "report.md").exists()
+    p = run("theory", "bounds", "--preset", "huge", "--out", tmp_path / "x")
+    assert_one_line_error(p, "huge")
