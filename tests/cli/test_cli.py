@@ -130,3 +130,8 @@ def test_theory_bounds_through_the_main_parser(tmp_path):
     assert summary and (tmp_path / "th" / "report.md").exists()
     p = run("theory", "bounds", "--preset", "huge", "--out", tmp_path / "x")
     assert_one_line_error(p, "huge")
+
+
+def test_theory_mode_through_the_main_parser(tmp_path):
+    assert main(["theory", "mode", "--preset", "tiny", "--out", str(tmp_path / "m")]) == 0
+    assert json.loads((tmp_path / "m" / "mode.json").read_text())

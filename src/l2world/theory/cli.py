@@ -46,4 +46,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="override BoundsConfig fields")
     b.add_argument("--no-progress", action="store_true", help="no per-family lines")
     b.set_defaults(func=_bounds)
+
+    from l2world.theory.mode_cli import add_mode_parser
+    add_mode_parser(sub)
     return p

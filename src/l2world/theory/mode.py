@@ -1,0 +1,432 @@
+"""Which mode is a trained model in? (issue 4, part 3; docs/theory-mode.md)
+
+A small discrete sequence world model is trained on trajectories of a family's training envs E
+and its in-context predictions are compared with the ideal learners of Theorem 1 on the SAME
+trajectories and positions:
+
+    token_t = Emb_s(s_t) + Emb_a(a_t)            [B, T, D]
+    h       = SequenceModel(token)               [B, T, D]   (gated slot attention stack)
+    logits  = Linear(h)                          [B, T, S]   predicts s_{t+1}
+
+At position t the model's context is the past transitions (s_0, a_0, s_1) .. (s_{t-1}, a_{t-1},
+s_t) plus the query (s_t, a_t); the ideal learners get the counts of the same t transitions.
+The error is TV(p_hat(. | s_t, a_t, context), p_e0(. | s_t, a_t)), averaged over positions in
+log bins of t, per env, then mean and 95% CI over envs.
+
+Mode diagnosis: lambda in [0, 1] minimises, over the bins b of the env-mean curves,
+
+    sum_b (model_b - (lambda * EL_b + (1 - lambda) * ER_b))^2        (linear space)
+
+with ER = ER-bayes over the model's own training envs and EL = EL-counts (plain counts, uniform
+where a query is unseen). lambda = 0 is pure environment recognition, 1 pure in-context
+learning. Its CI is a bootstrap over envs (envs resampled with replacement, curves and fit
+redone). Also reported: the RMS distance (over bins) of the model curve to each ideal curve
+and to ``prior``, the context-free mean of the training envs (a model that ignores context).
+
+Run directory (``save_run``/``load_run``): ``config.json`` (family, model and train configs,
+loss curve) and ``model.pt`` (state dict), both written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from l2world.config import ConfigError
+from l2world.errors import L2WorldError
+from l2world.models.sequence import SequenceConfig, SequenceModel
+from l2world.theory.learners import el_counts, er_argmax, er_bayes
+from l2world.theory.mdp import FamilySpec, make_family
+
+IDEALS = ("ER-argmax", "ER-bayes", "EL-counts")
+# context-free reference: the mean of the training envs, p_bar(. | s, a) (ER-bayes at t = 0)
+REFERENCES = (*IDEALS, "prior")
+
+
+# ----------------------------------------------------------------------------- configs
+
+
+@dataclass(frozen=True)
+class ModeConfig:
+    """``l2world theory mode``: the family, the two training-set sizes, model, training, eval."""
+
+    n_states: int = 4              # |S| (fully observed)
+    n_actions: int = 2             # |A|
+    diversity: float = 1.0         # w of the family (see theory.mdp)
+    env_counts: tuple = (4, 1024)  # |E| of the models to train ("few" and "many")
+    n_unseen: int = 8              # unseen envs for evaluation
+    n_seen_eval: int = 8           # seen envs for evaluation (the first training envs)
+    seed: int = 0
+    d_model: int = 32              # D
+    n_layers: int = 2
+    n_heads: int = 4
+    n_slots: int = 16
+    steps: int = 300               # AdamW steps
+    batch_size: int = 32           # trajectories per step (each from a random training env)
+    seq_len: int = 128             # T transitions per training/eval trajectory
+    lr: float = 3e-3
+    weight_decay: float = 0.01
+    eval_trajectories: int = 16    # trajectories per evaluation env
+    bootstrap: int = 1000          # bootstrap resamples of the lambda fit
+    threads: int = 1               # torch CPU threads
+
+    def __post_init__(self):
+        object.__setattr__(self, "env_counts", tuple(int(e) for e in self.env_counts))
+        for name in ("steps", "batch_size", "seq_len", "eval_trajectories", "n_seen_eval",
+                     "bootstrap", "threads"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"ModeConfig.{name}: must be >= 1, got {getattr(self, name)!r}")
+        if not self.env_counts or min(self.env_counts) < 1:
+            raise ConfigError(f"ModeConfig.env_counts: must be >= 1, got {self.env_counts!r}")
+        self.spec(self.env_counts[0])   # FamilySpec validates the family fields
+
+    def spec(self, n_envs: int) -> FamilySpec:
+        return FamilySpec(n_states=self.n_states, n_actions=self.n_actions, n_envs=int(n_envs),
+                          diversity=self.diversity, n_unseen=self.n_unseen, seed=self.seed)
+
+    def model_config(self) -> "WorldModelConfig":
+        return WorldModelConfig(self.n_states, self.n_actions, self.d_model, self.n_layers,
+                                self.n_heads, self.n_slots)
+
+
+PRESETS: dict[str, dict] = {
+    "cpu": {},
+    "tiny": dict(env_counts=(2, 16), n_unseen=2, n_seen_eval=2, d_model=16, n_layers=1,
+                 n_heads=2, n_slots=4, steps=20, batch_size=8, seq_len=32,
+                 eval_trajectories=4, bootstrap=50),
+}
+
+
+def preset_config(name: str, **overrides) -> ModeConfig:
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
+    return ModeConfig(**{**PRESETS[name], **overrides})
+
+
+@dataclass(frozen=True)
+class WorldModelConfig:
+    n_states: int = 4      # |S|: input states and output classes
+    n_actions: int = 2     # |A|
+    d_model: int = 32      # D
+    n_layers: int = 2
+    n_heads: int = 4
+    n_slots: int = 16
+
+    def sequence(self) -> SequenceConfig:
+        return SequenceConfig(d_model=self.d_model, n_layers=self.n_layers,
+                              n_heads=self.n_heads, n_slots=self.n_slots)
+
+
+# ----------------------------------------------------------------------------- model
+
+
+class WorldModel(nn.Module):
+    """(states [B, T], actions [B, T]) int64 -> logits of s_{t+1} [B, T, S]."""
+
+    def __init__(self, cfg: WorldModelConfig):
+        super().__init__()
+        self.config = cfg
+        self.emb_s = nn.Embedding(cfg.n_states, cfg.d_model)
+        self.emb_a = nn.Embedding(cfg.n_actions, cfg.d_model)
+        self.seq = SequenceModel(cfg.sequence())
+        self.head = nn.Linear(cfg.d_model, cfg.n_states)
+        for emb in (self.emb_s, self.emb_a):
+            nn.init.normal_(emb.weight, std=0.5)
+
+    def forward(self, states, actions, state=None):
+        """states, actions [B, T] -> (logits [B, T, S], recurrent state)."""
+        y, state = self.seq(self.emb_s(states) + self.emb_a(actions), state)
+        return self.head(y), state
+
+    def step(self, s, a, state=None):
+        """s, a [B] -> (logits [B, S], recurrent state)."""
+        y, state = self.seq.step(self.emb_s(s) + self.emb_a(a), state)
+        return self.head(y), state
+
+
+def sample_batch(P: np.ndarray, env: np.ndarray, T: int, rng: np.random.Generator):
+    """One trajectory per entry of env [B] (indices into P [E, S, A, S']): s_0 and a_t uniform.
+    -> (states [B, T + 1], actions [B, T]) int64."""
+    B, (_, S, A, _) = len(env), P.shape
+    cdf = P.cumsum(-1)
+    states = np.empty((B, T + 1), dtype=np.int64)
+    actions = rng.integers(0, A, size=(B, T))
+    states[:, 0] = rng.integers(0, S, size=B)
+    for t in range(T):
+        c = cdf[env, states[:, t], actions[:, t]]
+        states[:, t + 1] = np.minimum((rng.random(B)[:, None] > c).sum(-1), S - 1)
+    return states, actions
+
+
+def train_model(cfg: ModeConfig, n_envs: int, log=None) -> tuple[WorldModel, list[float]]:
+    """Cross-entropy training on fresh trajectories of the family's first n_envs envs."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng([cfg.seed, n_envs, 7])
+    P = make_family(cfg.spec(n_envs)).train
+    model = WorldModel(cfg.model_config())
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.steps,
+                                                pct_start=0.1)
+    losses = []
+    for i in range(cfg.steps):
+        st, ac = sample_batch(P, rng.integers(0, n_envs, cfg.batch_size), cfg.seq_len, rng)
+        st, ac = torch.from_numpy(st), torch.from_numpy(ac)
+        logits, _ = model(st[:, :-1], ac)
+        loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), st[:, 1:].reshape(-1))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+        if log and (i + 1) % max(1, cfg.steps // 5) == 0:
+            log(f"  |E|={n_envs} step {i + 1}/{cfg.steps} loss {np.mean(losses[-20:]):.4f}")
+    return model, losses
+
+
+# ----------------------------------------------------------------------------- run dirs
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def save_run(run: Path, name: str, cfg: ModeConfig, n_envs: int, model: WorldModel,
+             losses: list[float]) -> Path:
+    run = Path(run)
+    run.mkdir(parents=True, exist_ok=True)
+    meta = {"name": name, "family": cfg.spec(n_envs).to_dict(),
+            "model": dataclasses.asdict(model.config), "mode": dataclasses.asdict(cfg),
+            "losses": losses}
+    _atomic(run / "model.pt", lambda p: torch.save(model.state_dict(), p))
+    _atomic(run / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
+    return run
+
+
+def load_run(run: Path) -> tuple[dict, FamilySpec, WorldModel]:
+    run = Path(run)
+    if not (run / "config.json").is_file() or not (run / "model.pt").is_file():
+        raise L2WorldError(f"{run}: not a mode run directory (needs config.json and model.pt)")
+    meta = json.loads((run / "config.json").read_text())
+    model = WorldModel(WorldModelConfig(**meta["model"]))
+    model.load_state_dict(torch.load(run / "model.pt", weights_only=True))
+    return meta, FamilySpec.from_dict(meta["family"]), model.eval()
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+def log_bins(T: int) -> np.ndarray:
+    """Edges over context length t in [0, T): 0, 1, 2, 4, ..., T."""
+    e = [0, 1]
+    while e[-1] < T:
+        e.append(min(2 * e[-1], T))
+    return np.array(e)
+
+
+def prefix_counts(states, actions, S: int, A: int) -> np.ndarray:
+    """Counts of the transitions before position t: [n, T + 1] states, [n, T] actions ->
+    [n, T, S, A, S'] (position t holds transitions 0 .. t-1)."""
+    n, T = actions.shape
+    flat = (states[:, :-1] * A + actions) * S + states[:, 1:]
+    onehot = np.zeros((n, T, S * A * S), dtype=np.int64)
+    np.put_along_axis(onehot, flat[..., None], 1, axis=-1)
+    c = np.cumsum(onehot, axis=1) - onehot
+    return c.reshape(n, T, S, A, S)
+
+
+@torch.no_grad()
+def tv_on_trajectories(model: WorldModel, train: np.ndarray, P0: np.ndarray, states,
+                       actions) -> dict[str, np.ndarray]:
+    """TV at every position [n, T] of the model and the ideal learners vs the true P0."""
+    S, A = P0.shape[0], P0.shape[1]
+    n, T = actions.shape
+    s, a = states[:, :-1], actions
+    truth = P0[s, a]                                                     # [n, T, S']
+    logits, _ = model(torch.from_numpy(s), torch.from_numpy(a))
+    out = {"model": 0.5 * np.abs(torch.softmax(logits.double(), -1).numpy() - truth).sum(-1)}
+    counts = prefix_counts(states, actions, S, A).reshape(n * T, S, A, S)
+    r, sq, aq = np.arange(n * T), s.reshape(-1), a.reshape(-1)
+    for name, fn in (("ER-argmax", lambda c: er_argmax(c, train)),
+                     ("ER-bayes", lambda c: er_bayes(c, train)), ("EL-counts", el_counts)):
+        pred = fn(counts)[r, sq, aq].reshape(n, T, S)
+        out[name] = 0.5 * np.abs(pred - truth).sum(-1)
+    out["prior"] = 0.5 * np.abs(train.mean(0)[s, a] - truth).sum(-1)
+    return out
+
+
+def evaluate_run(model: WorldModel, spec: FamilySpec, cfg: ModeConfig, results: Path,
+                 name: str) -> dict:
+    """Per-env binned curves {learner: {"seen"/"unseen": [n_env, n_bins]}} and a results file."""
+    from l2world.eval.results import write_rows
+
+    fam = make_family(spec)
+    n_seen = min(cfg.n_seen_eval, spec.n_envs)
+    envs = ([("seen", fam.train[i], fam.train_ids[i]) for i in range(n_seen)]
+            + [("unseen", fam.unseen[i], fam.unseen_ids[i]) for i in range(spec.n_unseen)])
+    edges = log_bins(cfg.seq_len)
+    curves = {k: {"seen": [], "unseen": []} for k in ("model", *REFERENCES)}
+    first = True
+    for j, (split, P0, eid) in enumerate(envs):
+        rng = np.random.default_rng([cfg.seed, spec.n_envs, 11, j])
+        st, ac = sample_batch(P0[None], np.zeros(cfg.eval_trajectories, dtype=np.int64),
+                              cfg.seq_len, rng)
+        tv = tv_on_trajectories(model, fam.train, P0, st, ac)
+        n, T = ac.shape
+        traj, t = np.repeat(np.arange(n), T), np.tile(np.arange(T), n)
+        for k, v in tv.items():
+            write_rows(results, name if k == "model" else k, spec.label, "mode",
+                       np.full(n * T, eid), np.full(n * T, split == "seen"), traj, t, "tv",
+                       v.reshape(-1), mode="wt" if first else "at")
+            first = False
+            binned = [v[:, lo:hi].mean() for lo, hi in zip(edges[:-1], edges[1:])]
+            curves[k][split].append(binned)
+    return {k: {sp: np.array(c) for sp, c in d.items()} for k, d in curves.items()}
+
+
+# ----------------------------------------------------------------------------- diagnosis
+
+
+def fit_lambda(model_tv, er_tv, el_tv) -> float:
+    """argmin_lambda sum_b (model - lambda EL - (1 - lambda) ER)^2, clipped to [0, 1]."""
+    m, er, el = map(np.asarray, (model_tv, er_tv, el_tv))
+    d = el - er
+    den = float((d * d).sum())
+    return 0.5 if den == 0 else float(np.clip((d * (m - er)).sum() / den, 0.0, 1.0))
+
+
+def diagnose(curves: dict, n_boot: int, seed: int = 0) -> dict:
+    """lambda (with a bootstrap 95% CI over envs) and RMS distances, per seen/unseen."""
+    out = {}
+    rng = np.random.default_rng([seed, 5])
+    for split in ("seen", "unseen"):
+        m, er, el = (curves[k][split] for k in ("model", "ER-bayes", "EL-counts"))
+        if len(m) == 0:
+            continue
+        lam = fit_lambda(m.mean(0), er.mean(0), el.mean(0))
+        boots = [fit_lambda(m[i].mean(0), er[i].mean(0), el[i].mean(0))
+                 for i in rng.integers(0, len(m), size=(n_boot, len(m)))]
+        dist = {k: float(np.sqrt(((m.mean(0) - curves[k][split].mean(0)) ** 2).mean()))
+                for k in REFERENCES if k in curves}
+        out[split] = {"lambda": lam, "lambda_ci": [float(np.percentile(boots, 2.5)),
+                                                   float(np.percentile(boots, 97.5))],
+                      "distance": dist, "closer_to": "EL" if dist["EL-counts"] <
+                      dist["ER-bayes"] else "ER", "n_envs_eval": int(len(m))}
+    return out
+
+
+def summarise(curves: dict) -> dict:
+    """Mean and 95% CI half-width over envs of each binned curve."""
+    out = {}
+    for k, d in curves.items():
+        for sp, c in d.items():
+            if len(c):
+                half = 1.96 * c.std(0, ddof=1) / np.sqrt(len(c)) if len(c) > 1 else 0 * c[0]
+                out.setdefault(k, {})[sp] = {"mean": c.mean(0).tolist(), "ci": half.tolist()}
+    return out
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def plot(all_curves: dict, edges: np.ndarray, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.sqrt(np.maximum(edges[:-1], 0.5) * np.maximum(edges[1:] - 1, 0.5))
+    names = list(all_curves)
+    fig, axes = plt.subplots(len(names), 2, figsize=(9, 3.2 * len(names)), squeeze=False)
+    styles = {"model": ("k", "-"), "prior": ("tab:gray", ":"),
+              "ER-argmax": ("tab:orange", ":"),
+              "ER-bayes": ("tab:red", "--"), "EL-counts": ("tab:blue", "--")}
+    for row, name in zip(axes, names):
+        summ = summarise(all_curves[name])
+        for ax, sp in zip(row, ("seen", "unseen")):
+            for k, (c, ls) in styles.items():
+                if sp not in summ.get(k, {}):
+                    continue
+                mu, ci = np.array(summ[k][sp]["mean"]), np.array(summ[k][sp]["ci"])
+                ax.plot(x, mu, color=c, ls=ls, label=name if k == "model" else k)
+                ax.fill_between(x, mu - ci, mu + ci, color=c, alpha=0.15)
+            ax.set(xscale="log", yscale="log", xlabel="context length t",
+                   ylabel="TV", title=f"{name}: {sp} envs")
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def report_md(summary: dict, command: str) -> str:
+    lines = ["# Which mode is the trained model in?", "",
+             f"Command: `{command}`", "",
+             "lambda: model_TV(t) ~ lambda EL-counts + (1 - lambda) ER-bayes (linear least "
+             "squares over log bins of t; 95% bootstrap CI over envs). Distances: RMS over bins "
+             "of model minus ideal curve; prior = the context-free mean of the training envs. "
+             "lambda "
+             "is only meaningful where the model curve lies near the ER/EL curves (small "
+             "d(ER-bayes) or d(EL)); a model near `prior` uses no context.", "",
+             "| model | envs | lambda | 95% CI | d(ER-argmax) | d(ER-bayes) | d(EL) | d(prior) "
+             "| closer (ER/EL) |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, d in summary["models"].items():
+        for sp, r in d["diagnosis"].items():
+            lo, hi = r["lambda_ci"]
+            dd = r["distance"]
+            lines.append(f"| {name} | {sp} ({r['n_envs_eval']}) | {r['lambda']:.2f} | "
+                         f"[{lo:.2f}, {hi:.2f}] | {dd['ER-argmax']:.3f} | {dd['ER-bayes']:.3f} "
+                         f"| {dd['EL-counts']:.3f} | {dd.get('prior', float('nan')):.3f} "
+                         f"| {r['closer_to']} |")
+    lines += ["", "Final training loss: " + ", ".join(
+        f"{n} {d['final_loss']:.4f}" for n, d in summary["models"].items()),
+        "", f"Seconds: {summary['seconds']:.1f}", "", "![TV vs t](mode.png)", ""]
+    return "\n".join(lines)
+
+
+def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
+             command: str = "l2world theory mode") -> dict:
+    """Train cfg's models into out/runs (unless ``runs`` given), evaluate, diagnose, write
+    out/results/*.csv.gz, out/mode.json, out/mode.png and out/report.md."""
+    t0 = time.time()
+    out = Path(out)
+    cfg = cfg or ModeConfig()
+    if not runs:
+        runs = []
+        for E in cfg.env_counts:
+            name = f"gsa-E{E}"
+            log(f"training {name}")
+            model, losses = train_model(cfg, E, log)
+            runs.append(save_run(out / "runs" / name, name, cfg, E, model, losses))
+    loaded = [load_run(r) for r in runs]     # fail early on a bad run dir
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    summary, all_curves = {"models": {}, "command": command}, {}
+    for meta, spec, model in loaded:
+        name = meta["name"]
+        rcfg = ModeConfig(**{**meta["mode"], "bootstrap": cfg.bootstrap})
+        log(f"evaluating {name}")
+        curves = evaluate_run(model, spec, rcfg, out / "results" / f"{name}.csv.gz", name)
+        all_curves[name] = curves
+        summary["models"][name] = {
+            "family": spec.to_dict(), "final_loss": float(np.mean(meta["losses"][-20:])),
+            "bins": log_bins(rcfg.seq_len).tolist(),
+            "diagnosis": diagnose(curves, cfg.bootstrap, rcfg.seed),
+            "curves": summarise(curves)}
+    summary["seconds"] = time.time() - t0
+    edges = np.array(next(iter(summary["models"].values()))["bins"])
+    plot(all_curves, edges, out / "mode.png")
+    _atomic(out / "mode.json", lambda p: p.write_text(json.dumps(summary, indent=1)))
+    (out / "report.md").write_text(report_md(summary, command))
+    return summary

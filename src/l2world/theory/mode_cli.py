@@ -1,0 +1,37 @@
+"""``l2world theory mode``: which mode (ER or EL) is a trained sequence model in? Thin: it
+parses arguments and calls ``theory.mode.run_mode`` (docs/theory-mode.md)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _mode(a: argparse.Namespace) -> None:
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from l2world.theory.mode import preset_config, run_mode
+
+    cfg = preset_config(a.preset)
+    command = "l2world " + " ".join(shlex.quote(x) for x in sys.argv[1:]) if sys.argv[1:] \
+        else f"l2world theory mode --out {a.out} --preset {a.preset}"
+    s = run_mode(Path(a.out), cfg, [Path(r) for r in a.run or ()], command=command)
+    lams = "; ".join(f"{n} {sp} lambda={r['lambda']:.2f}" for n, d in s["models"].items()
+                     for sp, r in d["diagnosis"].items())
+    print(f"theory mode: {len(s['models'])} models in {s['seconds']:.1f} s; {lams}; "
+          f"report: {Path(a.out) / 'report.md'}")
+
+
+def add_mode_parser(theory_subparsers) -> argparse.ArgumentParser:
+    """Add ``mode`` to the subparsers of ``l2world theory``."""
+    from l2world.theory.mode import PRESETS
+    p = theory_subparsers.add_parser(
+        "mode", help="train GSA world models on few/many envs and diagnose ER vs EL mode")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output: runs/, results/*.csv.gz, mode.json, mode.png, report.md")
+    p.add_argument("--preset", default="cpu", help=f"one of {', '.join(PRESETS)}")
+    p.add_argument("--run", nargs="+", metavar="RUN",
+                   help="diagnose these existing run dirs instead of training")
+    p.set_defaults(func=_mode)
+    return p
