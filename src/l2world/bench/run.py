@@ -92,6 +92,9 @@ def run_bench(what: str, args) -> dict:
         modes = (False,) if args.no_compile else (False, True)
         result.update(bench_train([p for i in args.preset for p in i.split(",")], args.steps,
                                   modes))
+    elif what == "maze":
+        from l2world.bench.maze_render import bench_maze_render
+        result.update(bench_maze_render())
     elif what == "gsa":
         from l2world.bench.gsa import bench_gsa
         result.update(bench_gsa())

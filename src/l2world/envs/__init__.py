@@ -21,7 +21,11 @@ ENV_ID = "l2world/RandomCartPole-v0"
 
 
 def register_envs() -> None:
-    """Register `l2world/RandomCartPole-v0` with Gymnasium; calling it again does nothing."""
+    """Register `l2world/RandomCartPole-v0` and `l2world/Maze3D-v0` with Gymnasium; calling it
+    again does nothing."""
+    from l2world.envs.maze import register_maze_envs
+
+    register_maze_envs()
     if ENV_ID in gym.registry:
         return
     gym.register(
