@@ -131,6 +131,8 @@ def parser() -> argparse.ArgumentParser:
 
     from l2world.theory.cli import add_parser as add_theory_parser
     add_theory_parser(sub)
+    from l2world.envs.maze.show import add_show_parser
+    add_show_parser(sub)
 
     for sp in (g, t, e, r, d):
         sp.add_argument("--no-progress", action="store_true", help="no progress bars")

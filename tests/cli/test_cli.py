@@ -135,3 +135,12 @@ def test_theory_bounds_through_the_main_parser(tmp_path):
 def test_theory_mode_through_the_main_parser(tmp_path):
     assert main(["theory", "mode", "--preset", "tiny", "--out", str(tmp_path / "m")]) == 0
     assert json.loads((tmp_path / "m" / "mode.json").read_text())
+
+
+def test_show_maze_through_the_main_parser(tmp_path):
+    out = tmp_path / "maze.png"
+    assert main(["show", "maze", "--seed", "1", "--out", str(out), "--steps", "20",
+                 "--resolution", "32"]) == 0
+    assert out.stat().st_size > 2000
+    p = run("show", "maze", "--seed", "1", "--out", tmp_path / "maze.jpg")
+    assert_one_line_error(p, "must end in .png")
