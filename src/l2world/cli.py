@@ -10,6 +10,10 @@ from l2world import __version__
 
 
 def _generate(a):
+    if a.kind == "maze":
+        from l2world.data.maze import generate_maze_from_args
+        print(f"dataset ready: {generate_maze_from_args(a)}")
+        return
     from l2world.data.generate import generate_cartpole
     path = generate_cartpole(a.dataset, a.out, a.scale, a.seed, a.workers,
                              progress=not a.no_progress)
@@ -66,20 +70,23 @@ def _bench(a):
 
 def parser() -> argparse.ArgumentParser:
     from l2world.data.cartpole import SETS
+    from l2world.data.maze import SETS as MAZE_SETS
     from l2world.train.config import PRESETS
     p = argparse.ArgumentParser(prog="l2world", description=__doc__)
     p.add_argument("--version", action="version", version=f"l2world {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     g = sub.add_parser("generate", help="generate a dataset")
-    g.add_argument("kind", choices=["cartpole"], help="environment family")
+    g.add_argument("kind", choices=["cartpole", "maze"], help="environment family")
     g.add_argument("--dataset", required=True, metavar="NAME",
-                   help=f"dataset name: {', '.join(SETS)}")
+                   help=f"cartpole: {', '.join(SETS)}; maze: {', '.join(MAZE_SETS)}")
     g.add_argument("--out", required=True, metavar="DIR", help="output directory")
     g.add_argument("--scale", type=float, default=1.0,
                    help="fraction of the paper's trajectory count (never below 1 per env)")
     g.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     g.add_argument("--seed", type=int, default=0, help="global seed (environments, data)")
+    g.add_argument("--resolution", type=int, default=None,
+                   help="maze: image side in pixels (default: the set's)")
     g.set_defaults(func=_generate)
 
     t = sub.add_parser("train", help="train a world model on a dataset")

@@ -144,3 +144,12 @@ def test_show_maze_through_the_main_parser(tmp_path):
     assert out.stat().st_size > 2000
     p = run("show", "maze", "--seed", "1", "--out", tmp_path / "maze.jpg")
     assert_one_line_error(p, "must end in .png")
+
+
+def test_generate_maze_through_the_main_parser(tmp_path):
+    out = tmp_path / "mz"
+    assert main(["generate", "maze", "--dataset", "cpu-few-s", "--scale", "0.01", "--out",
+                 str(out), "--no-progress"]) == 0
+    assert json.loads((out / "manifest.json").read_text())["kind"] == "maze"
+    p = run("generate", "maze", "--dataset", "maze-5", "--out", tmp_path / "x")
+    assert_one_line_error(p, "maze-5", "valid")
