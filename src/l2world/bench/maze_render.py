@@ -1,6 +1,12 @@
 """Single-core frames/s of the maze ray caster (``l2world.envs.maze.render``) on random mazes and
 poses, warm JIT. Self-contained: mazes are random walls at density 0.3 inside border walls, not
-the task sampler's mazes, so the number measures the renderer alone."""
+the task sampler's mazes, so the number measures the renderer alone.
+
+When the public ``xenoverse`` package is importable (optional extra ``bench``), its renderer is
+timed in the same run: its env is built through gymnasium (``mazeworld-v2``) on 15x15 tasks from
+its own task sampler, and its numba kernel ``maze_view`` (the call its env makes after every step)
+is timed alone at random free-cell poses, one frame per call, after a JIT warm-up. Dynamics and
+the pygame surface conversion are left out, so both numbers are rendering only."""
 
 from __future__ import annotations
 
@@ -50,6 +56,69 @@ def _random_batch(rng, batch: int, n: int, n_textures: int) -> dict:
     )
 
 
+def _bench_xenoverse(resolutions, frames: int, grid_size: int, n_tasks: int, seed: int) -> dict:
+    """Frames/s of Xenoverse's ray caster on one thread at each resolution (H = W)."""
+    import os
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    import gymnasium
+    import xenoverse
+    import xenoverse.mazeworld  # registers mazeworld-v2
+    from xenoverse.mazeworld import MazeTaskSampler
+    from xenoverse.mazeworld.envs.ray_caster_utils import landmarks_rgb_arr, maze_view
+    from xenoverse.mazeworld.envs.task_sampler import MAZE_TASK_MANAGER as tm
+
+    rng = np.random.default_rng(seed)
+    state = np.random.get_state()  # the sampler reseeds numpy's global generator
+    try:
+        tasks = [MazeTaskSampler(n_range=(grid_size, grid_size + 1), seed=seed + i)  # high exclusive
+                 for i in range(n_tasks)]
+    finally:
+        np.random.set_state(state)
+    results = {}
+    for res in resolutions:
+        env = gymnasium.make("mazeworld-v2", enable_render=False, resolution=(res, res))
+        core = env.unwrapped.maze_core
+        scenes = []
+        for task in tasks:
+            env.unwrapped.set_task(task)
+            env.reset()
+            free = np.argwhere(core._cell_walls == 0)
+            scenes.append((core._cell_walls, core._cell_landmarks, core._cell_texts, core._cell_size,
+                           tm.textlib_grounds[core._ground_text], tm.textlib_ceilings[core._ceiling_text],
+                           core._agent_height, core._wall_height, core._fol_angle, free))
+        env.close()
+
+        def render(i):
+            walls, marks, texts, cell, ground, ceil, cam_h, ceil_h, fov, free = scenes[i % len(scenes)]
+            r, c = free[rng.integers(len(free))]
+            pos = np.array([(r + 0.5) * cell, (c + 0.5) * cell], dtype=np.float32)
+            maze_view(pos, rng.uniform(-math.pi, math.pi), cam_h, walls, marks, texts, cell,
+                      tm.textlib_walls, ground, ceil, ceil_h, 1.0, core.visibility_3D, 0.20, fov,
+                      res, res, landmarks_rgb_arr)
+
+        render(0)  # warm-up; env.reset() above already ran (and JIT-compiled) the kernel
+        render(1)
+        start = time.perf_counter()
+        for i in range(frames):
+            render(i)
+        seconds = time.perf_counter() - start
+        results[str(res)] = {"frames_per_s": frames / seconds, "ms_per_frame": 1e3 * seconds / frames}
+    return {"version": getattr(xenoverse, "__version__", None) or _dist_version("xenoverse"),
+            "renderer": "xenoverse.mazeworld.envs.ray_caster_utils.maze_view",
+            "measures": "rendering only (no dynamics), one frame per call, random free-cell poses",
+            "frames": frames, "tasks": n_tasks, "grid_size": grid_size,
+            "resolutions": results}
+
+
+def _dist_version(name: str):
+    try:
+        from importlib.metadata import version
+        return version(name)
+    except Exception:
+        return None
+
+
 def bench_maze_render(
     resolutions=(128, 64, 32),
     frames: int = 2048,
@@ -58,10 +127,15 @@ def bench_maze_render(
     texture_size: int = 64,
     n_textures: int = 16,
     seed: int = 0,
+    xenoverse_frames: int = 200,
+    xenoverse_tasks: int = 8,
 ) -> dict:
     """Frames/s on one thread for each resolution: `frames` frames rendered as calls of `batch`
     mazes each (a new random maze and pose per frame), after one warm-up call. Returns a
-    JSON-serialisable dict; `xenoverse` is left out unless it is importable."""
+    JSON-serialisable dict. When ``xenoverse`` is importable, its renderer is timed too
+    (`xenoverse_frames` frames per resolution on `xenoverse_tasks` 15x15 tasks, see
+    `_bench_xenoverse`), and each resolution gets `xenoverse_frames_per_s` and `ratio` (ours /
+    theirs); otherwise `"xenoverse"` is null."""
     rng = np.random.default_rng(seed)
     textures = rng.integers(0, 256, (n_textures, texture_size, texture_size, 3), dtype=np.uint8)
     calls = max(1, frames // batch)
@@ -85,6 +159,13 @@ def bench_maze_render(
             seconds = time.perf_counter() - start
             results[str(res)] = {"frames_per_s": calls * batch / seconds, "ms_per_frame":
                                  1e3 * seconds / (calls * batch)}
+        xeno = None
+        if importlib.util.find_spec("xenoverse") is not None:
+            xeno = _bench_xenoverse(resolutions, xenoverse_frames, grid_size, xenoverse_tasks, seed)
+            for res, r in results.items():
+                theirs = xeno["resolutions"][res]["frames_per_s"]
+                r["xenoverse_frames_per_s"] = theirs
+                r["ratio"] = r["frames_per_s"] / theirs
     finally:
         numba.set_num_threads(threads)
     return {
@@ -95,7 +176,7 @@ def bench_maze_render(
         "grid_size": grid_size,
         "texture_size": texture_size,
         "resolutions": results,
-        "xenoverse": None if importlib.util.find_spec("xenoverse") is None else "importable, not run",
+        "xenoverse": xeno,
         "cpu": _cpu_name(),
         "numba": numba.__version__,
     }
