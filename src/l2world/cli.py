@@ -127,7 +127,7 @@ def parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_demo)
 
     b = sub.add_parser("bench", help="benchmarks; print and write JSON")
-    b.add_argument("what", choices=["generate", "gsa", "train", "maze"])
+    b.add_argument("what", choices=["generate", "gsa", "train", "maze", "maze-generate"])
     b.add_argument("--out", help="write the JSON here")
     b.add_argument("--scale", type=float, default=1.0, help="generate: dataset scale")
     b.add_argument("--workers", type=int, default=2, help="generate: workers")

@@ -12,3 +12,9 @@ def test_bench_gsa_reports_positive_throughput():
 def test_bench_generate_counts_steps():
     r = bench_generate("4-envs", scale=1 / 4000, workers=1)
     assert r["steps"] == 4 * 8 * 200 and r["steps_per_s"] > 0 and r["bytes"] > 0
+
+
+def test_bench_maze_generate_counts_frames():
+    from l2world.bench.run import bench_maze_generate
+    r = bench_maze_generate("cpu-few-s", scale=0.01, workers=1)
+    assert r["frames"] > 0 and r["frames_per_s"] > 0 and r["resolution"] == 32

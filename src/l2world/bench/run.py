@@ -40,6 +40,24 @@ def bench_generate(name: str = "8k-envs-scope12", scale: float = 1.0, workers: i
             "bytes": size}
 
 
+def bench_maze_generate(name: str = "cpu-few-l", scale: float = 0.4, workers: int = 2) -> dict:
+    """End-to-end maze data generation (oracle, dynamics, rendering, writing, checksums)."""
+    import json
+
+    from l2world.data.maze import generate_maze
+    tmp = Path(tempfile.mkdtemp(prefix="l2world-bench-"))
+    try:
+        t0 = time.perf_counter()
+        root = generate_maze(name, tmp / name, scale, 0, workers, progress=False)
+        seconds = time.perf_counter() - t0
+        config = json.loads((root / "manifest.json").read_text())["config"]
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"dataset": name, "scale": scale, "workers": workers, "frames": config["n_frames"],
+            "resolution": config["resolution"], "seconds": round(seconds, 2),
+            "frames_per_s": round(config["n_frames"] / seconds)}
+
+
 def bench_train(presets=("cartpole",), steps: int = 20, compile_modes=(False, True)) -> dict:
     """Training-step throughput (tokens/s, forward + backward + AdamW) on random trajectories
     shaped like cart-pole data, eager vs torch.compile, measured in the same run."""
@@ -92,6 +110,9 @@ def run_bench(what: str, args) -> dict:
         modes = (False,) if args.no_compile else (False, True)
         result.update(bench_train([p for i in args.preset for p in i.split(",")], args.steps,
                                   modes))
+    elif what == "maze-generate":
+        result.update(bench_maze_generate(scale=args.scale if args.scale != 1.0 else 0.4,
+                                          workers=args.workers))
     elif what == "maze":
         from l2world.bench.maze_render import bench_maze_render
         result.update(bench_maze_render())
