@@ -14,6 +14,8 @@ def _generate(a):
         from l2world.data.maze import generate_maze_from_args
         print(f"dataset ready: {generate_maze_from_args(a)}")
         return
+    if not a.dataset:
+        raise ValueError("generate cartpole: --dataset NAME is required")
     from l2world.data.generate import generate_cartpole
     path = generate_cartpole(a.dataset, a.out, a.scale, a.seed, a.workers,
                              progress=not a.no_progress)
@@ -78,7 +80,7 @@ def parser() -> argparse.ArgumentParser:
 
     g = sub.add_parser("generate", help="generate a dataset")
     g.add_argument("kind", choices=["cartpole", "maze"], help="environment family")
-    g.add_argument("--dataset", required=True, metavar="NAME",
+    g.add_argument("--dataset", metavar="NAME",
                    help=f"cartpole: {', '.join(SETS)}; maze: {', '.join(MAZE_SETS)}")
     g.add_argument("--out", required=True, metavar="DIR", help="output directory")
     g.add_argument("--scale", type=float, default=1.0,
@@ -87,6 +89,9 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int, default=0, help="global seed (environments, data)")
     g.add_argument("--resolution", type=int, default=None,
                    help="maze: image side in pixels (default: the set's)")
+    g.add_argument("--envs", type=int, help="maze, custom set: number of environments")
+    g.add_argument("--traj-len", type=int, help="maze, custom set: steps per trajectory")
+    g.add_argument("--frames", type=int, help="maze, custom set: total frames")
     g.set_defaults(func=_generate)
 
     t = sub.add_parser("train", help="train a world model on a dataset")

@@ -153,3 +153,13 @@ def test_generate_maze_through_the_main_parser(tmp_path):
     assert json.loads((out / "manifest.json").read_text())["kind"] == "maze"
     p = run("generate", "maze", "--dataset", "maze-5", "--out", tmp_path / "x")
     assert_one_line_error(p, "maze-5", "valid")
+
+
+def test_generate_custom_maze_set_from_sizes(tmp_path):
+    out = tmp_path / "c"
+    assert main(["generate", "maze", "--envs", "2", "--traj-len", "20", "--frames", "80",
+                 "--out", str(out), "--no-progress"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["name"] == "custom-e2-l20-f80" and m["config"]["n_frames"] == 80
+    p = run("generate", "maze", "--envs", "2", "--out", tmp_path / "x")
+    assert_one_line_error(p, "--traj-len")

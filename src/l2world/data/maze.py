@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import multiprocessing as mp
+import re
 import time
 from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
@@ -92,10 +93,28 @@ def _presets() -> dict[str, MazeSetSpec]:
 SETS: dict[str, MazeSetSpec] = _presets()
 
 
+# A set of one's own design (`generate maze --envs E --traj-len L --frames F`) is named by its
+# sizes, so that the name alone describes it (workers and resumed runs rebuild it from the name).
+_CUSTOM = re.compile(r"^custom-e(\d+)-l(\d+)-f(\d+)$")
+
+
+def custom_name(n_envs: int, traj_len: int, frames: int) -> str:
+    for key, v, lo in (("envs", n_envs, 1), ("traj_len", traj_len, 2), ("frames", frames, 1)):
+        if v < lo:
+            raise ValueError(f"--{key.replace('_', '-')} must be >= {lo}, got {v}")
+    return f"custom-e{n_envs}-l{traj_len}-f{frames}"
+
+
 def get_spec(name: str) -> MazeSetSpec:
-    if name not in SETS:
-        raise ValueError(f"unknown maze dataset {name!r}; valid: {', '.join(SETS)}")
-    return SETS[name]
+    if name in SETS:
+        return SETS[name]
+    m = _CUSTOM.match(name)
+    if m:
+        n_envs, traj_len, frames = map(int, m.groups())
+        per_env = max(1, frames // (n_envs * traj_len))  # at least one trajectory per env
+        return MazeSetSpec(name, n_envs, traj_len, per_env, "train", 32, "custom")
+    raise ValueError(f"unknown maze dataset {name!r}; valid: {', '.join(SETS)}, or "
+                     "--envs/--traj-len/--frames for a custom set")
 
 
 def _name_key(name: str) -> int:
@@ -115,7 +134,7 @@ def make_task(seed: int, source: str, env: int) -> MazeTask:
 @lru_cache(maxsize=16)
 def task_ids(seed: int, source: str) -> frozenset[str]:
     """Task ids of every env of env set `source` (a training or unseen set)."""
-    return frozenset(make_task(seed, source, e).task_id for e in range(SETS[source].n_envs))
+    return frozenset(make_task(seed, source, e).task_id for e in range(get_spec(source).n_envs))
 
 
 def overlap_with_training_sets(spec: MazeSetSpec, seed: int, ids: list[str]) -> dict[str, int]:
@@ -259,6 +278,15 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
 def generate_maze_from_args(args) -> Path:
     """`l2world generate maze`: args has dataset, out, scale, seed, workers, resolution,
     no_progress."""
-    return generate_maze(args.dataset, args.out, scale=args.scale, seed=args.seed,
+    sizes = (args.envs, args.traj_len, args.frames)
+    if any(v is not None for v in sizes):
+        if args.dataset or None in sizes:
+            raise ValueError("give either --dataset NAME or all of --envs, --traj-len, --frames")
+        name = custom_name(*sizes)
+    elif args.dataset:
+        name = args.dataset
+    else:
+        raise ValueError("give --dataset NAME or --envs, --traj-len and --frames")
+    return generate_maze(name, args.out, scale=args.scale, seed=args.seed,
                          workers=args.workers, resolution=args.resolution,
                          progress=not args.no_progress)
