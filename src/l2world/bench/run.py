@@ -23,39 +23,36 @@ def machine() -> dict:
             "torch_threads": torch.get_num_threads()}
 
 
-def bench_generate(name: str = "8k-envs-scope12", scale: float = 1.0, workers: int = 2) -> dict:
-    from l2world.data.generate import generate_cartpole
+def _timed_generate(generate, name: str, scale: float, workers: int) -> tuple[float, dict, int]:
+    """(seconds, manifest config, bytes on disk) of generating ``name`` into a temporary dir."""
+    import json
     tmp = Path(tempfile.mkdtemp(prefix="l2world-bench-"))
     try:
         t0 = time.perf_counter()
-        root = generate_cartpole(name, tmp / name, scale, 0, workers, progress=False)
+        root = generate(name, tmp / name, scale, 0, workers, progress=False)
         seconds = time.perf_counter() - t0
-        import json
-        steps = json.loads((root / "manifest.json").read_text())["config"]["n_steps"]
+        config = json.loads((root / "manifest.json").read_text())["config"]
         size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    return seconds, config, size
+
+
+def bench_generate(name: str = "8k-envs-scope12", scale: float = 1.0, workers: int = 2) -> dict:
+    from l2world.data.generate import generate_cartpole
+    seconds, config, size = _timed_generate(generate_cartpole, name, scale, workers)
+    steps = config["n_steps"]
     return {"dataset": name, "scale": scale, "workers": workers, "steps": steps,
-            "seconds": round(seconds, 2), "steps_per_s": round(steps / seconds),
-            "bytes": size}
+            "seconds": round(seconds, 2), "steps_per_s": round(steps / seconds), "bytes": size}
 
 
 def bench_maze_generate(name: str = "cpu-few-l", scale: float = 0.4, workers: int = 2) -> dict:
     """End-to-end maze data generation (oracle, dynamics, rendering, writing, checksums)."""
-    import json
-
     from l2world.data.maze import generate_maze
-    tmp = Path(tempfile.mkdtemp(prefix="l2world-bench-"))
-    try:
-        t0 = time.perf_counter()
-        root = generate_maze(name, tmp / name, scale, 0, workers, progress=False)
-        seconds = time.perf_counter() - t0
-        config = json.loads((root / "manifest.json").read_text())["config"]
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    seconds, config, size = _timed_generate(generate_maze, name, scale, workers)
     return {"dataset": name, "scale": scale, "workers": workers, "frames": config["n_frames"],
             "resolution": config["resolution"], "seconds": round(seconds, 2),
-            "frames_per_s": round(config["n_frames"] / seconds)}
+            "frames_per_s": round(config["n_frames"] / seconds), "bytes": size}
 
 
 def bench_train(presets=("cartpole",), steps: int = 20, compile_modes=(False, True)) -> dict:

@@ -117,6 +117,33 @@ def remove_partial_shards(root: Path) -> int:
     return n
 
 
+def check_request(root: Path, request: dict) -> None:
+    path = root / "dataset.json"
+    if path.exists():
+        old = read_json(path)
+        if old != request:
+            diff = sorted(k for k in set(old) | set(request) if old.get(k) != request.get(k))
+            raise DatasetError(
+                f"{root} holds a different dataset (differs in: {', '.join(diff)}: "
+                f"{ {k: old.get(k) for k in diff} } vs { {k: request.get(k) for k in diff} }); "
+                "choose another --out")
+    elif root.exists() and any(root.iterdir()):
+        raise DatasetError(f"{root} exists, is not empty and holds no l2world dataset; "
+                           "choose another --out")
+
+
+def begin_dataset(root: Path, request: dict) -> bool:
+    """Open ``root`` for writing the dataset ``request`` describes (refusing anything else);
+    returns True when that dataset is already complete there."""
+    check_request(root, request)
+    if (root / "manifest.json").exists():
+        return True
+    root.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(root / "dataset.json", request)
+    remove_partial_shards(root)
+    return False
+
+
 @dataclass
 class _Shard:
     name: str

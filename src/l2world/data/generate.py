@@ -15,9 +15,8 @@ from tqdm import tqdm
 
 from l2world import __version__
 from l2world.data import cartpole
-from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, finished_shard,
-                                 read_json, remove_partial_shards, write_json_atomic,
-                                 write_shard)
+from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
+                                 finished_shard, read_json, write_json_atomic, write_shard)
 
 SHARD_TRAJ = 2048  # trajectories per shard: 410K steps, ~9 MB
 
@@ -33,21 +32,6 @@ def _work(args) -> tuple[int, dict]:
     return shard, write_shard(Path(root), shard, arrays)
 
 
-def _check_request(root: Path, request: dict) -> None:
-    path = root / "dataset.json"
-    if path.exists():
-        old = read_json(path)
-        if old != request:
-            diff = sorted(k for k in set(old) | set(request) if old.get(k) != request.get(k))
-            raise DatasetError(
-                f"{root} holds a different dataset (differs in: {', '.join(diff)}: "
-                f"{ {k: old.get(k) for k in diff} } vs { {k: request.get(k) for k in diff} }); "
-                "choose another --out")
-    elif root.exists() and any(root.iterdir()):
-        raise DatasetError(f"{root} exists, is not empty and holds no l2world dataset; "
-                           "choose another --out")
-
-
 def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                       workers: int = 1, shard_traj: int = SHARD_TRAJ,
                       progress: bool = True) -> Path:
@@ -61,12 +45,8 @@ def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int 
     info = cartpole.describe(spec, seed, scale)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "cartpole",
                "name": name, "seed": seed, "scale": scale, "shard_traj": shard_traj}
-    _check_request(root, request)
-    if (root / "manifest.json").exists():
+    if begin_dataset(root, request):
         return root
-    root.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(root / "dataset.json", request)
-    remove_partial_shards(root)
 
     table = cartpole.env_table(spec, seed)
     ids = cartpole.env_ids(table)

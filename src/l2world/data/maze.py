@@ -28,12 +28,11 @@ from l2world.data.format import (
     FORMAT,
     SCHEMA_VERSION,
     DatasetError,
+    begin_dataset,
     finished_shard,
-    remove_partial_shards,
     write_json_atomic,
     write_shard,
 )
-from l2world.data.generate import _check_request
 from l2world.envs.maze.oracle import OracleAgent, behaviour_action
 from l2world.envs.maze.task import MazeTask, free_cells, sample_task
 from l2world.envs.maze.vector import MazeBatch
@@ -230,12 +229,8 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
     shard_traj = max(1, shard_frames // info["traj_len"])
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
                "seed": seed, "scale": scale, "resolution": resolution, "shard_traj": shard_traj}
-    _check_request(root, request)
-    if (root / "manifest.json").exists():
+    if begin_dataset(root, request):
         return root
-    root.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(root / "dataset.json", request)
-    remove_partial_shards(root)
 
     tasks = [make_task(seed, spec.env_source, e) for e in range(spec.n_envs)]
     write_json_atomic(root / "tasks.json", {"env_set": spec.env_source, "tasks": [
