@@ -51,7 +51,7 @@ def _evaluate(a):
 
 def _report(a):
     from l2world.report.report import report
-    print(f"report: {report(a.results, a.out)}")
+    print(f"report: {report(a.results, a.out, a.metric)}")
 
 
 def _demo(a):
@@ -119,6 +119,8 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="figures and tables from results files")
     r.add_argument("results", nargs="+", help="results files or directories")
     r.add_argument("--out", required=True, metavar="DIR")
+    r.add_argument("--metric", help="error metric to report (default: mse if present, else "
+                   "the one the results hold, e.g. tv for theory mode)")
     r.set_defaults(func=_report)
 
     d = sub.add_parser("demo", help="the cart-pole ICL demo, end to end on the CPU")

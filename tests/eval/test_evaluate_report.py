@@ -108,3 +108,31 @@ def test_bme_screening_finds_the_exhaustive_minimum():
     _, exact, best_exact = best_matching_error(*args, candidates=10**6)
     assert np.array_equal(best_fast, best_exact)
     np.testing.assert_array_equal(fast, exact)
+
+
+def test_report_on_another_metric_with_t0(tmp_path):
+    """The theory lab's results (metric tv, positions from t = 0, several models per training
+    set) go through the same report: the metric is picked, t = 0 has its own bin and column."""
+    from l2world.errors import L2WorldError
+    from l2world.eval.results import write_rows
+
+    rng = np.random.default_rng(0)
+    f = tmp_path / "r.csv.gz"
+    first = True
+    for model, scale in (("gsa-E4", 1.0), ("EL-bayes", 0.5)):
+        for env in range(3):
+            t = np.arange(40)
+            write_rows(f, model, "E=4;S=4", "mode-unseen", np.full(40, f"e{env}"),
+                       np.zeros(40, bool), np.zeros(40, int), t, "tv",
+                       scale / (1 + t) + 0.01 * rng.random(40), mode="wt" if first else "at")
+            first = False
+    res = read_results([f])
+    curves = error_vs_context(res, metric="tv")
+    assert len(curves) == 2 and all(c["T"][0] == 0.5 for c in curves)
+    c = next(c for c in curves if c["model"] == "EL-bayes")
+    assert c["mean"][0] == pytest.approx(0.5, abs=0.02)      # the t = 0 bin holds t = 0 only
+    md = report([f], tmp_path / "rep").read_text()
+    assert "T=0 |" in md and "EL-bayes" in md and "BME" not in md
+    assert (tmp_path / "rep" / "error_vs_context.png").is_file()
+    with pytest.raises(L2WorldError, match="metric 'mse' is not in the results; present: tv"):
+        report([f], tmp_path / "rep2", metric="mse")

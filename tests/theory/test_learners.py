@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from l2world.theory.bounds import best_match
-from l2world.theory.learners import (el_counts, er_argmax, er_bayes, imperfect_models,
+from l2world.theory.learners import (el_counts, el_family, er_argmax, er_bayes, imperfect_models,
                                      log_likelihoods, posterior, recognise)
 from l2world.theory.mdp import (FamilySpec, context_counts, make_family, sample_context,
                                 sample_counts, tv_per_query)
@@ -41,6 +41,23 @@ def test_el_beta_smoothing():
     np.testing.assert_allclose(p[0, 1, 0], [1 / 3] * 3)
     with pytest.raises(ValueError, match="beta"):
         el_counts(c, beta=-1)
+
+
+def test_el_family_is_the_bayes_posterior_mean_at_full_diversity():
+    """w = 1: P_e(.|s,a) ~ Dirichlet(c); the posterior mean given counts, by importance
+    sampling over prior draws, equals (n + c) / (n(s,a) + c|S|)."""
+    rng = np.random.default_rng(0)
+    c, n = 0.7, np.array([3.0, 0.0, 1.0])
+    draws = rng.dirichlet(np.full(3, c), size=400_000)                 # prior samples
+    w = np.exp((n * np.log(draws)).sum(-1))
+    mc = (w[:, None] * draws).sum(0) / w.sum()
+    p = el_family(n[None, None, None], np.full((1, 1, 3), 1 / 3), 1.0, c)[0, 0, 0]
+    np.testing.assert_allclose(p, mc, atol=5e-3)
+    # w < 1 shrinks towards the base; w = 0 is the base whatever the counts
+    base = np.array([0.5, 0.3, 0.2])[None, None]
+    np.testing.assert_allclose(el_family(n[None, None, None], base, 0.0, c)[0], base)
+    with pytest.raises(ValueError, match="concentration"):
+        el_family(n[None, None, None], base, 0.5, 0.0)
 
 
 def test_bayes_posterior_concentrates_on_seen_env():

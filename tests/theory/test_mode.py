@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from l2world.config import ConfigError
 from l2world.errors import L2WorldError
 from l2world.theory.mode import (WorldModel, WorldModelConfig, diagnose, fit_lambda,
                                  load_run, prefix_counts, preset_config, train_model)
@@ -35,6 +36,44 @@ def test_forward_matches_step():
     torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-4)
 
 
+@pytest.mark.parametrize("token", ["transition", "state-action"])
+def test_segments_continue_exactly(token):
+    """forward over two segments with the carried state == one forward == step by step."""
+    torch.manual_seed(1)
+    m = WorldModel(WorldModelConfig(n_states=3, n_actions=2, d_model=16, n_layers=2,
+                                    n_heads=2, n_slots=4, token=token)).eval()
+    s, a = torch.randint(0, 3, (2, 41)), torch.randint(0, 2, (2, 41))
+    with torch.no_grad():
+        full, _ = m(s, a)
+        y1, state = m(s[:, :17], a[:, :17])
+        y2, _ = m(s[:, 17:], a[:, 17:], state)
+        state, steps = None, []
+        for t in range(41):
+            y, state = m.step(s[:, t], a[:, t], state)
+            steps.append(y)
+    torch.testing.assert_close(torch.cat([y1, y2], 1), full, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-4)
+
+
+def test_transition_token_sees_the_previous_step():
+    """With the transition token the first layer's input at t depends on (s_{t-1}, a_{t-1});
+    with the state-action token it does not."""
+    torch.manual_seed(2)
+    for token, differs in (("transition", True), ("state-action", False)):
+        m = WorldModel(WorldModelConfig(n_states=3, n_actions=2, d_model=8, n_layers=1,
+                                        n_heads=2, n_slots=2, token=token))
+        s, a = torch.tensor([[0, 1], [2, 1]]), torch.tensor([[0, 1], [1, 1]])
+        x = m._tokens(s, a, *m._previous(s, a, None))
+        assert torch.allclose(x[0, 1], x[1, 1]) != differs
+
+
+def test_unknown_token_is_rejected():
+    with pytest.raises(ConfigError, match="token"):
+        preset_config("tiny", token="bytes")
+    with pytest.raises(ConfigError, match="steps"):
+        preset_config("tiny", ["steps=many"])
+
+
 def test_training_lowers_loss():
     cfg = preset_config("tiny", steps=40)
     _, losses = train_model(cfg, 2)
@@ -56,7 +95,8 @@ def test_lambda_recovers_mixture():
     model = 0.3 * el + 0.7 * er + rng.normal(0, 0.005, (10, 8))
     assert fit_lambda(model.mean(0), er.mean(0), el.mean(0)) == pytest.approx(0.3, abs=0.03)
     curves = {"model": {"seen": model, "unseen": model}, "ER-bayes": {"seen": er, "unseen": er},
-              "ER-argmax": {"seen": er, "unseen": er}, "EL-counts": {"seen": el, "unseen": el}}
+              "ER-argmax": {"seen": er, "unseen": er}, "EL-counts": {"seen": el, "unseen": el},
+              "EL-bayes": {"seen": el, "unseen": el}}
     d = diagnose(curves, 200)["unseen"]
     assert d["lambda_ci"][0] <= 0.3 <= d["lambda_ci"][1]
     assert fit_lambda(el.mean(0), er.mean(0), el.mean(0)) == pytest.approx(1.0)
@@ -66,7 +106,7 @@ def test_lambda_recovers_mixture():
 def test_tiny_end_to_end(tmp_path):
     a = _parser().parse_args(["theory", "mode", "--out", str(tmp_path), "--preset", "tiny"])
     a.func(a)
-    for f in ("mode.json", "mode.png", "report.md", "results/gsa-E2.csv.gz",
+    for f in ("mode.json", "mode.png", "mode_vs_envs.png", "report.md", "results/gsa-E2.csv.gz",
               "results/gsa-E16.csv.gz", "runs/gsa-E2/config.json", "runs/gsa-E16/model.pt"):
         assert (tmp_path / f).is_file(), f
     s = json.loads((tmp_path / "mode.json").read_text())
@@ -81,6 +121,25 @@ def test_tiny_end_to_end(tmp_path):
     assert spec.n_envs == 2 and (out2 / "report.md").is_file()
 
 
+def test_rerun_keeps_finished_models_and_refuses_another_config(tmp_path):
+    from l2world.theory.mode import run_mode
+
+    cfg = preset_config("tiny", env_counts=(2, 3), steps=3, workers=2)
+    run_mode(tmp_path, cfg, log=lambda m: None)
+    weights = (tmp_path / "runs/gsa-E2/model.pt").read_bytes()
+    (tmp_path / "runs/gsa-E3/model.pt").unlink()          # as if killed while training E=3
+    lines = []
+    run_mode(tmp_path, preset_config("tiny", env_counts=(2, 3), steps=3, workers=1,
+                                     bootstrap=10), log=lines.append)
+    assert any("gsa-E2: already trained" in m for m in lines)
+    assert any("training gsa-E3" in m for m in lines)
+    assert (tmp_path / "runs/gsa-E2/model.pt").read_bytes() == weights
+    assert (tmp_path / "runs/gsa-E3/model.pt").is_file()
+    with pytest.raises(L2WorldError, match=r"gsa-E2: trained with another config \(differs in "
+                                           r"steps\)"):
+        run_mode(tmp_path, preset_config("tiny", env_counts=(2,), steps=4), log=lambda m: None)
+
+
 def test_bad_input(tmp_path):
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         a = _parser().parse_args(["theory", "mode", "--out", str(tmp_path), "--preset", "huge"])
@@ -90,3 +149,18 @@ def test_bad_input(tmp_path):
                                   str(tmp_path)])
         a.func(a)
     assert "\n" not in str(e.value)
+
+
+def test_many_env_model_learns_in_context(tmp_path):
+    """A 1-layer model trained on 512 envs of a 3-state Markov-chain family predicts unseen envs
+    from its context: late in the trajectory its TV is well below the context-free prior's
+    (measured 0.154 against 0.291; EL-bayes 0.125)."""
+    from l2world.theory.mode import evaluate_run
+
+    cfg = preset_config("tiny", n_states=3, n_actions=1, env_counts=(512,), d_model=16,
+                        n_layers=1, n_heads=2, n_slots=4, steps=300, batch_size=16, seq_len=64,
+                        eval_trajectories=8, n_unseen=6, n_seen_eval=2)
+    model, _ = train_model(cfg, 512)
+    c = evaluate_run(model.eval(), cfg.spec(512), cfg, tmp_path / "r.csv.gz", "m")
+    late = {k: c[k]["unseen"][:, -2:].mean() for k in ("model", "prior", "EL-bayes")}
+    assert late["model"] < late["prior"] - 0.08, late

@@ -40,12 +40,16 @@ def groups(res: dict, metric: str = "mse"):
         yield tuple(key.split("\t")), idx[keys == key]
 
 
-def error_vs_context(res: dict, per_octave: int = 2) -> list[dict]:
-    """One curve per (model, dataset): T bin centres, mean error and CI half-width over envs."""
+def error_vs_context(res: dict, per_octave: int = 2, metric: str = "mse") -> list[dict]:
+    """One curve per (model, dataset): T bin centres, mean error and CI half-width over envs.
+    Rows at T = 0 (no context, as in the theory lab's results) get their own bin, centred at
+    0.5 so that log axes keep it."""
     curves = []
-    for (model, train_set, dataset), rows in groups(res):
+    for (model, train_set, dataset), rows in groups(res, metric):
         t, v, env = res["t"][rows], res["value"][rows], res["env_id"][rows]
         edges = log_bins(int(t.max()), per_octave)
+        if t.min() == 0:
+            edges = np.concatenate([[0], edges])
         which = np.digitize(t, edges) - 1
         centre, mean, half, n_env = [], [], [], []
         for b in range(len(edges) - 1):
@@ -54,7 +58,7 @@ def error_vs_context(res: dict, per_octave: int = 2) -> list[dict]:
                 continue
             _, env_means = per_env_mean(env[sel], v[sel])
             mu, h = mean_ci(env_means)
-            centre.append(float(np.sqrt(edges[b] * (edges[b + 1] - 1))))
+            centre.append(float(np.sqrt(edges[b] * (edges[b + 1] - 1))) if edges[b] else 0.5)
             mean.append(mu), half.append(h), n_env.append(len(env_means))
         curves.append({"model": model, "train_set": train_set, "dataset": dataset,
                        "T": np.array(centre), "mean": np.array(mean), "ci": np.array(half),
@@ -62,10 +66,10 @@ def error_vs_context(res: dict, per_octave: int = 2) -> list[dict]:
     return curves
 
 
-def error_in_range(res: dict, t_lo: int, t_hi: int) -> dict:
+def error_in_range(res: dict, t_lo: int, t_hi: int, metric: str = "mse") -> dict:
     """{(model, train_set, dataset): (mean, ci, n_envs)} of the error for T in [t_lo, t_hi]."""
     out = {}
-    for key, rows in groups(res):
+    for key, rows in groups(res, metric):
         t = res["t"][rows]
         sel = rows[(t >= t_lo) & (t <= t_hi)]
         if len(sel):

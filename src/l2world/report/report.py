@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  # noqa: E402
+from l2world.errors import L2WorldError  # noqa: E402
 from l2world.eval.results import read_results, result_files  # noqa: E402
 
 DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]
@@ -18,6 +19,25 @@ TITLES = {"eval-seen-4envs": "Seen (4-envs' environments)", "eval-scope1": "Unse
           "eval-scope2": "Unseen, Scope 2"}
 TRAIN_ORDER = ["1-env", "4-envs", "16-envs", "8k-envs-scope1", "8k-envs-scope12"]
 RANGES = [(1, 1), (2, 10), (11, 100), (101, 10**9)]
+# error metrics the report knows, in order of preference, with their axis labels; "bme" rows
+# are per-env references, not errors over T
+METRICS = {"mse": "one-step error (normalised MSE)",
+           "tv": "TV to the true next-state distribution"}
+
+
+def pick_metric(res: dict, metric: str | None = None) -> str:
+    """The error metric to report: ``metric`` if given (it must be in the results), else the
+    first of METRICS present, else the first non-bme metric."""
+    present = [m for m in dict.fromkeys(res["metric"].tolist()) if m != "bme"]
+    if metric is not None:
+        if metric not in present:
+            raise L2WorldError(f"metric {metric!r} is not in the results; present: "
+                               f"{', '.join(present) or 'none'}")
+        return metric
+    known = [m for m in METRICS if m in present]
+    if not (known or present):
+        raise L2WorldError("the results hold no error metric (only bme rows)")
+    return (known or present)[0]
 
 
 def _ordered(values, order):
@@ -30,30 +50,50 @@ def _colours(models):
     return {m: cmap(i % 10) for i, m in enumerate(models)}
 
 
-def plot_error_vs_context(curves, path: Path) -> None:
+LINESTYLES = ["-", "--", ":", "-."]
+
+
+def _series(curves) -> str:
+    """Colour curves by training set, or by model (with a line style per training set) where
+    one training set has several models (the theory lab's ideal learners share their trained
+    model's set)."""
+    per_set = {}
+    for c in curves:
+        per_set.setdefault(c["train_set"], set()).add(c["model"])
+    return "train_set" if all(len(m) == 1 for m in per_set.values()) else "model"
+
+
+def plot_error_vs_context(curves, path: Path, metric: str = "mse") -> None:
     datasets = _ordered([c["dataset"] for c in curves], DATASET_ORDER)
-    models = _ordered([c["train_set"] for c in curves], TRAIN_ORDER)
+    by = _series(curves)
+    models = _ordered([c[by] for c in curves], TRAIN_ORDER)
     col = _colours(models)
+    sets = _ordered([c["train_set"] for c in curves], TRAIN_ORDER)
+    ls = {t: LINESTYLES[i % len(LINESTYLES)] if by == "model" else "-"
+          for i, t in enumerate(sets)}
     fig, axes = plt.subplots(1, len(datasets), figsize=(4.6 * len(datasets), 3.8), sharey=True,
                              squeeze=False)
     means = np.concatenate([c["mean"] for c in curves])
     means = means[np.isfinite(means) & (means > 0)]
-    ylim = (means.min() / 3, means.max() * 3) if len(means) else None
+    # at most 4 decades below the largest mean: ideal learners can reach ~0 on seen envs
+    ylim = (max(means.min() / 3, means.max() * 3e-4), means.max() * 3) if len(means) else None
     for ax, ds in zip(axes[0], datasets):
         for c in sorted((c for c in curves if c["dataset"] == ds),
-                        key=lambda c: models.index(c["train_set"])):
+                        key=lambda c: models.index(c[by])):
             lo = np.clip(c["mean"] - c["ci"], 1e-12, None)
-            ax.plot(c["T"], c["mean"], marker="o", ms=3, color=col[c["train_set"]],
-                    label=f"{c['train_set']} ({c['model']})")
-            ax.fill_between(c["T"], lo, c["mean"] + c["ci"], color=col[c["train_set"]], alpha=0.2)
+            ax.plot(c["T"], c["mean"], marker="o", ms=3, color=col[c[by]],
+                    ls=ls[c["train_set"]], label=f"{c['train_set']} ({c['model']})")
+            ax.fill_between(c["T"], lo, c["mean"] + c["ci"], color=col[c[by]], alpha=0.2)
         # limits from the means: with few envs (the seen set has 4) the CI band is wide and
         # would otherwise squash the curves
         ax.set(xscale="log", yscale="log", xlabel="context length T", ylim=ylim,
                title=TITLES.get(ds, ds))
         ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel("one-step error (normalised MSE)")
-    axes[0][-1].legend(title="training set", fontsize=8)
-    fig.suptitle("Cart-pole world models: prediction error vs context (mean, 95% CI over envs)")
+    axes[0][0].set_ylabel(METRICS.get(metric, metric))
+    outside = dict(loc="upper left", bbox_to_anchor=(1.02, 1)) if len(models) * len(sets) > 6 \
+        else {}
+    axes[0][-1].legend(title="training set (model)", fontsize=8, **outside)
+    fig.suptitle(f"Prediction error ({metric}) vs context (mean, 95% CI over envs)")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -89,17 +129,19 @@ def _fmt(mean, ci):
     return f"{mean:.3g} ± {ci:.2g}"
 
 
-def table(res) -> str:
-    cells = {r: error_in_range(res, *r) for r in RANGES}
+def table(res, metric: str = "mse") -> str:
+    ranges = ([(0, 0)] if (res["t"][res["metric"] == metric] == 0).any() else []) + RANGES
+    cells = {r: error_in_range(res, *r, metric) for r in ranges}
     keys = sorted({k for c in cells.values() for k in c},
-                  key=lambda k: (_ordered([k[2]], DATASET_ORDER)[0] not in DATASET_ORDER,
-                                 DATASET_ORDER.index(k[2]) if k[2] in DATASET_ORDER else 0,
-                                 TRAIN_ORDER.index(k[1]) if k[1] in TRAIN_ORDER else 99, k[0]))
+                  key=lambda k: (k[2] not in DATASET_ORDER,
+                                 DATASET_ORDER.index(k[2]) if k[2] in DATASET_ORDER else k[2],
+                                 TRAIN_ORDER.index(k[1]) if k[1] in TRAIN_ORDER else 99,
+                                 k[1], k[0]))
     head = ["dataset", "training set", "model"] + [
-        f"T={a}" if a == b else (f"T={a}-{b}" if b < 10**9 else f"T>={a}") for a, b in RANGES]
+        f"T={a}" if a == b else (f"T={a}-{b}" if b < 10**9 else f"T>={a}") for a, b in ranges]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for k in keys:
-        row = [k[2], k[1], k[0]] + [_fmt(*cells[r][k][:2]) if k in cells[r] else "" for r in RANGES]
+        row = [k[2], k[1], k[0]] + [_fmt(*cells[r][k][:2]) if k in cells[r] else "" for r in ranges]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -116,21 +158,27 @@ def bme_table(pairs) -> str:
     return "\n".join(lines)
 
 
-def report(results, out: str | Path) -> Path:
+def report(results, out: str | Path, metric: str | None = None) -> Path:
+    """Figures and a Markdown table from results files; ``metric`` None picks the error metric
+    the results hold (mse for the world models, tv for the theory lab)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = result_files(results)
     res = read_results(files)
-    curves = error_vs_context(res)
-    pairs = bme_pairs(res)
-    plot_error_vs_context(curves, out / "error_vs_context.png")
-    plot_bme(pairs, out / "bme.png")
-    md = ["# l2world report: in-context learning of cart-pole world models", "",
+    metric = pick_metric(res, metric)
+    curves = error_vs_context(res, metric=metric)
+    plot_error_vs_context(curves, out / "error_vs_context.png", metric)
+    what = ("One-step prediction error of o_{T+1} (MSE in normalised units, docs/metrics.md) "
+            "after a context of T steps" if metric == "mse" else
+            f"Prediction error ({METRICS.get(metric, metric)}) after a context of T steps")
+    md = ["# l2world report: prediction error vs context", "",
           "Built from: " + ", ".join(f"`{f}`" for f in files), "",
-          "One-step prediction error of o_{T+1} (MSE in normalised units, docs/metrics.md) "
-          "after a context of T steps; mean ± 95% CI over environments.", "",
-          "![error vs context](error_vs_context.png)", "", table(res), "",
-          "## Best-matching error (unseen environments)", "",
-          "![BME](bme.png)", "", bme_table(pairs), ""]
+          f"{what}; mean ± 95% CI over environments.", "",
+          "![error vs context](error_vs_context.png)", "", table(res, metric), ""]
+    if metric == "mse":
+        pairs = bme_pairs(res)
+        plot_bme(pairs, out / "bme.png")
+        md += ["## Best-matching error (unseen environments)", "",
+               "![BME](bme.png)", "", bme_table(pairs), ""]
     (out / "report.md").write_text("\n".join(md))
     return out / "report.md"

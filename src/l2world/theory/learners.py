@@ -12,6 +12,12 @@ recognise e. ``er_argmax`` is the recogniser the proof assumes (e_hat = argmax_e
 EL (paper Eq. 5): p_hat(s' | s, a) = (n(s, a, s') + beta) / (n(s, a) + beta |S|), the
 in-context count estimate. beta = 0 (the default) is the plain estimate the proof bounds; where
 n(s, a) = 0 it is undefined and we predict uniform 1/|S| (the beta -> infinity limit).
+
+EL-bayes (``el_family``): the posterior mean of p_e0 under the family's own prior, the best
+in-context learner for a *fresh* env of the family: (1 - w) P_base + w (n + c) / (n(s, a) + c |S|)
+with c the Dirichlet concentration of D_e. Exact when w = 1 (then it is add-c smoothing; with
+c = 1, Laplace's rule); for w < 1 it is the conjugate approximation that treats the counts as
+draws of D_e.
 """
 
 from __future__ import annotations
@@ -57,6 +63,16 @@ def el_counts(counts: np.ndarray, beta: float = 0.0) -> np.ndarray:
     den = num.sum(-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0, num / np.where(den > 0, den, 1), 1.0 / S)
+
+
+def el_family(counts: np.ndarray, base: np.ndarray, diversity: float,
+              concentration: float) -> np.ndarray:
+    """(1 - w) P_base + w (n + c) / (n(s, a) + c |S|): counts [R, S, A, S'], base [S, A, S']
+    -> [R, S, A, S'] (see the module docstring)."""
+    if not 0.0 <= diversity <= 1.0 or not concentration > 0:
+        raise ValueError(f"need 0 <= diversity <= 1 and concentration > 0, got "
+                         f"{diversity!r}, {concentration!r}")
+    return (1 - diversity) * base + diversity * el_counts(counts, concentration)
 
 
 def imperfect_models(train: np.ndarray, eps: float, seed: int = 0) -> np.ndarray:

@@ -4,9 +4,15 @@ A small discrete sequence world model is trained on trajectories of a family's t
 and its in-context predictions are compared with the ideal learners of Theorem 1 on the SAME
 trajectories and positions:
 
-    token_t = Emb_s(s_t) + Emb_a(a_t)            [B, T, D]
+    token_t = Emb_s(s_t) + Emb_a(a_t)                                   [B, T, D]
+              + Emb_ps(s_{t-1}) + Emb_pa(a_{t-1})   (token "transition"; a start symbol at t = 0)
     h       = SequenceModel(token)               [B, T, D]   (gated slot attention stack)
     logits  = Linear(h)                          [B, T, S]   predicts s_{t+1}
+
+Token "transition" (the default) puts the transition that led to s_t into its token, so a single
+attention layer can key a memory slot on (s_{t-1}, a_{t-1}) and store s_t, which is what
+in-context counting needs; token "state-action" (Emb_s + Emb_a only) leaves the model to find a
+previous-token circuit first, and at CPU budgets it never does (docs/theory-mode.md).
 
 At position t the model's context is the past transitions (s_0, a_0, s_1) .. (s_{t-1}, a_{t-1},
 s_t) plus the query (s_t, a_t); the ideal learners get the counts of the same t transitions.
@@ -17,10 +23,13 @@ Mode diagnosis: lambda in [0, 1] minimises, over the bins b of the env-mean curv
 
     sum_b (model_b - (lambda * EL_b + (1 - lambda) * ER_b))^2        (linear space)
 
-with ER = ER-bayes over the model's own training envs and EL = EL-counts (plain counts, uniform
-where a query is unseen). lambda = 0 is pure environment recognition, 1 pure in-context
-learning. Its CI is a bootstrap over envs (envs resampled with replacement, curves and fit
-redone). Also reported: the RMS distance (over bins) of the model curve to each ideal curve
+with ER = ER-bayes over the model's own training envs (the best predictor for the training
+distribution) and EL = EL-bayes (the posterior mean under the family's prior, the best predictor
+for a fresh env of the family; theory.learners.el_family). lambda = 0 is pure environment
+recognition, 1 pure in-context learning. EL-counts (plain counts, uniform where a query is
+unseen: the estimator Theorem 1 bounds) is reported too, but it is a poor learner at small t and
+not the target a trained model converges to. lambda's CI is a bootstrap over envs (envs
+resampled with replacement, curves and fit redone). Also reported: the RMS distance (over bins) of the model curve to each ideal curve
 and to ``prior``, the context-free mean of the training envs (a model that ignores context).
 
 Run directory (``save_run``/``load_run``): ``config.json`` (family, model and train configs,
@@ -44,10 +53,10 @@ import torch.nn.functional as F
 from l2world.config import ConfigError
 from l2world.errors import L2WorldError
 from l2world.models.sequence import SequenceConfig, SequenceModel
-from l2world.theory.learners import el_counts, er_argmax, er_bayes
-from l2world.theory.mdp import FamilySpec, make_family
+from l2world.theory.learners import el_counts, el_family, er_argmax, er_bayes
+from l2world.theory.mdp import FamilySpec, base_tensor, make_family
 
-IDEALS = ("ER-argmax", "ER-bayes", "EL-counts")
+IDEALS = ("ER-argmax", "ER-bayes", "EL-counts", "EL-bayes")
 # context-free reference: the mean of the training envs, p_bar(. | s, a) (ER-bayes at t = 0)
 REFERENCES = (*IDEALS, "prior")
 
@@ -70,24 +79,27 @@ class ModeConfig:
     n_layers: int = 2
     n_heads: int = 4
     n_slots: int = 16
-    steps: int = 300               # AdamW steps
+    token: str = "transition"      # "transition" or "state-action" (see WorldModel)
+    steps: int = 1000              # AdamW steps
     batch_size: int = 32           # trajectories per step (each from a random training env)
     seq_len: int = 128             # T transitions per training/eval trajectory
-    lr: float = 3e-3
+    lr: float = 1e-2
     weight_decay: float = 0.01
     eval_trajectories: int = 16    # trajectories per evaluation env
     bootstrap: int = 1000          # bootstrap resamples of the lambda fit
-    threads: int = 1               # torch CPU threads
+    threads: int = 1               # torch CPU threads per training process
+    workers: int = 2               # models trained at the same time (one process each)
 
     def __post_init__(self):
         object.__setattr__(self, "env_counts", tuple(int(e) for e in self.env_counts))
         for name in ("steps", "batch_size", "seq_len", "eval_trajectories", "n_seen_eval",
-                     "bootstrap", "threads"):
+                     "bootstrap", "threads", "workers"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"ModeConfig.{name}: must be >= 1, got {getattr(self, name)!r}")
         if not self.env_counts or min(self.env_counts) < 1:
             raise ConfigError(f"ModeConfig.env_counts: must be >= 1, got {self.env_counts!r}")
         self.spec(self.env_counts[0])   # FamilySpec validates the family fields
+        self.model_config()             # and WorldModelConfig the token
 
     def spec(self, n_envs: int) -> FamilySpec:
         return FamilySpec(n_states=self.n_states, n_actions=self.n_actions, n_envs=int(n_envs),
@@ -95,21 +107,30 @@ class ModeConfig:
 
     def model_config(self) -> "WorldModelConfig":
         return WorldModelConfig(self.n_states, self.n_actions, self.d_model, self.n_layers,
-                                self.n_heads, self.n_slots)
+                                self.n_heads, self.n_slots, self.token)
 
 
 PRESETS: dict[str, dict] = {
     "cpu": {},
+    # the transition from ER to EL as |E| grows (same model and budget as cpu)
+    "sweep": dict(env_counts=(1, 4, 16, 64, 256, 1024, 4096)),
     "tiny": dict(env_counts=(2, 16), n_unseen=2, n_seen_eval=2, d_model=16, n_layers=1,
                  n_heads=2, n_slots=4, steps=20, batch_size=8, seq_len=32,
                  eval_trajectories=4, bootstrap=50),
 }
 
 
-def preset_config(name: str, **overrides) -> ModeConfig:
-    if name not in PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
-    return ModeConfig(**{**PRESETS[name], **overrides})
+def preset_config(name: str, overrides=(), **kw) -> ModeConfig:
+    """ModeConfig from a preset, then ``key=value`` strings (``--set``) and keyword values."""
+    from l2world.config import build
+
+    return build(ModeConfig, PRESETS, [name], [*overrides, *(f"{k}={json.dumps(v)}"
+                                                           if not isinstance(v, str)
+                                                           else f"{k}={v}"
+                                                           for k, v in kw.items())])
+
+
+TOKENS = ("transition", "state-action")
 
 
 @dataclass(frozen=True)
@@ -120,6 +141,11 @@ class WorldModelConfig:
     n_layers: int = 2
     n_heads: int = 4
     n_slots: int = 16
+    token: str = "transition"   # see WorldModel
+
+    def __post_init__(self):
+        if self.token not in TOKENS:
+            raise ConfigError(f"token: unknown {self.token!r}; valid: {', '.join(TOKENS)}")
 
     def sequence(self) -> SequenceConfig:
         return SequenceConfig(d_model=self.d_model, n_layers=self.n_layers,
@@ -130,27 +156,57 @@ class WorldModelConfig:
 
 
 class WorldModel(nn.Module):
-    """(states [B, T], actions [B, T]) int64 -> logits of s_{t+1} [B, T, S]."""
+    """(states [B, T], actions [B, T]) int64 -> logits of s_{t+1} [B, T, S].
+
+    The recurrent state is (sequence-model state, last s [B], last a [B]), or None at the start
+    of a trajectory; ``forward`` on a segment continues from it exactly as ``step`` does.
+    """
 
     def __init__(self, cfg: WorldModelConfig):
         super().__init__()
         self.config = cfg
         self.emb_s = nn.Embedding(cfg.n_states, cfg.d_model)
         self.emb_a = nn.Embedding(cfg.n_actions, cfg.d_model)
+        embs = [self.emb_s, self.emb_a]
+        if cfg.token == "transition":     # index n_states / n_actions: "no previous step"
+            self.emb_ps = nn.Embedding(cfg.n_states + 1, cfg.d_model)
+            self.emb_pa = nn.Embedding(cfg.n_actions + 1, cfg.d_model)
+            embs += [self.emb_ps, self.emb_pa]
         self.seq = SequenceModel(cfg.sequence())
         self.head = nn.Linear(cfg.d_model, cfg.n_states)
-        for emb in (self.emb_s, self.emb_a):
+        for emb in embs:
             nn.init.normal_(emb.weight, std=0.5)
+
+    def _tokens(self, s, a, prev_s, prev_a):
+        """s, a, prev_s, prev_a [B, T] -> tokens [B, T, D]."""
+        x = self.emb_s(s) + self.emb_a(a)
+        if self.config.token == "transition":
+            x = x + self.emb_ps(prev_s) + self.emb_pa(prev_a)
+        return x
+
+    def _previous(self, states, actions, state):
+        """(s_{t-1}, a_{t-1}) for each position [B, T], from the carried state or start."""
+        B = states.shape[0]
+        if state is None:
+            first_s = states.new_full((B, 1), self.config.n_states)
+            first_a = actions.new_full((B, 1), self.config.n_actions)
+        else:
+            first_s, first_a = state[1][:, None], state[2][:, None]
+        return (torch.cat([first_s, states[:, :-1]], 1),
+                torch.cat([first_a, actions[:, :-1]], 1))
 
     def forward(self, states, actions, state=None):
         """states, actions [B, T] -> (logits [B, T, S], recurrent state)."""
-        y, state = self.seq(self.emb_s(states) + self.emb_a(actions), state)
-        return self.head(y), state
+        x = self._tokens(states, actions, *self._previous(states, actions, state))
+        y, seq_state = self.seq(x, None if state is None else state[0])
+        return self.head(y), (seq_state, states[:, -1], actions[:, -1])
 
     def step(self, s, a, state=None):
         """s, a [B] -> (logits [B, S], recurrent state)."""
-        y, state = self.seq.step(self.emb_s(s) + self.emb_a(a), state)
-        return self.head(y), state
+        prev_s, prev_a = self._previous(s[:, None], a[:, None], state)
+        x = self._tokens(s, a, prev_s[:, 0], prev_a[:, 0])
+        y, seq_state = self.seq.step(x, None if state is None else state[0])
+        return self.head(y), (seq_state, s, a)
 
 
 def sample_batch(P: np.ndarray, env: np.ndarray, T: int, rng: np.random.Generator):
@@ -220,9 +276,60 @@ def load_run(run: Path) -> tuple[dict, FamilySpec, WorldModel]:
     if not (run / "config.json").is_file() or not (run / "model.pt").is_file():
         raise L2WorldError(f"{run}: not a mode run directory (needs config.json and model.pt)")
     meta = json.loads((run / "config.json").read_text())
-    model = WorldModel(WorldModelConfig(**meta["model"]))
+    # runs written before the transition token existed used state-action tokens
+    model = WorldModel(WorldModelConfig(**{"token": "state-action", **meta["model"]}))
     model.load_state_dict(torch.load(run / "model.pt", weights_only=True))
     return meta, FamilySpec.from_dict(meta["family"]), model.eval()
+
+
+# keys that do not change a trained model's weights (evaluation, speed, the other models)
+_EVAL_ONLY = ("env_counts", "n_unseen", "n_seen_eval", "eval_trajectories", "bootstrap",
+              "threads", "workers")
+
+
+def _trained_with(run: Path, cfg: ModeConfig) -> bool:
+    """True if run holds a finished model of cfg; False if there is none; an error if the run
+    there was trained with another config (never overwritten)."""
+    if not ((run / "config.json").is_file() and (run / "model.pt").is_file()):
+        return False
+    old = json.loads((run / "config.json").read_text())["mode"]
+    new = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    diff = sorted(k for k in set(old) | set(new)
+                  if k not in _EVAL_ONLY and old.get(k) != new.get(k))
+    if diff:
+        raise L2WorldError(f"{run}: trained with another config (differs in "
+                           f"{', '.join(diff)}); choose another --out")
+    return True
+
+
+def _train_and_save(cfg: ModeConfig, n_envs: int, run: Path) -> Path:
+    name = f"gsa-E{n_envs}"
+    model, losses = train_model(cfg, n_envs, log=lambda m: print(m, flush=True))
+    return save_run(run, name, cfg, n_envs, model, losses)
+
+
+def train_all(cfg: ModeConfig, runs_dir: Path, log=print) -> list[Path]:
+    """Train a model per |E| of cfg into runs_dir/gsa-E<|E|>, ``cfg.workers`` at a time (one
+    process each). Models already there with the same config are kept (a killed job resumes
+    at model granularity; every finished model is on disk)."""
+    runs = {E: Path(runs_dir) / f"gsa-E{E}" for E in cfg.env_counts}
+    todo = [E for E, r in runs.items() if not _trained_with(r, cfg)]
+    for E in sorted(set(runs) - set(todo)):
+        log(f"gsa-E{E}: already trained in {runs[E]}, kept")
+    if todo:
+        log(f"training {', '.join(f'gsa-E{E}' for E in todo)} "
+            f"({min(cfg.workers, len(todo))} at a time)")
+    if cfg.workers == 1 or len(todo) == 1:
+        for E in todo:
+            _train_and_save(cfg, E, runs[E])
+    elif todo:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(cfg.workers, len(todo)), mp.get_context("spawn")) as pool:
+            for f in [pool.submit(_train_and_save, cfg, E, runs[E]) for E in todo]:
+                f.result()
+    return list(runs.values())
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -248,8 +355,8 @@ def prefix_counts(states, actions, S: int, A: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def tv_on_trajectories(model: WorldModel, train: np.ndarray, P0: np.ndarray, states,
-                       actions) -> dict[str, np.ndarray]:
+def tv_on_trajectories(model: WorldModel, spec: FamilySpec, train: np.ndarray, P0: np.ndarray,
+                       states, actions) -> dict[str, np.ndarray]:
     """TV at every position [n, T] of the model and the ideal learners vs the true P0."""
     S, A = P0.shape[0], P0.shape[1]
     n, T = actions.shape
@@ -260,7 +367,9 @@ def tv_on_trajectories(model: WorldModel, train: np.ndarray, P0: np.ndarray, sta
     counts = prefix_counts(states, actions, S, A).reshape(n * T, S, A, S)
     r, sq, aq = np.arange(n * T), s.reshape(-1), a.reshape(-1)
     for name, fn in (("ER-argmax", lambda c: er_argmax(c, train)),
-                     ("ER-bayes", lambda c: er_bayes(c, train)), ("EL-counts", el_counts)):
+                     ("ER-bayes", lambda c: er_bayes(c, train)), ("EL-counts", el_counts),
+                     ("EL-bayes", lambda c: el_family(c, base_tensor(spec), spec.diversity,
+                                                      spec.env_concentration))):
         pred = fn(counts)[r, sq, aq].reshape(n, T, S)
         out[name] = 0.5 * np.abs(pred - truth).sum(-1)
     out["prior"] = 0.5 * np.abs(train.mean(0)[s, a] - truth).sum(-1)
@@ -283,11 +392,11 @@ def evaluate_run(model: WorldModel, spec: FamilySpec, cfg: ModeConfig, results: 
         rng = np.random.default_rng([cfg.seed, spec.n_envs, 11, j])
         st, ac = sample_batch(P0[None], np.zeros(cfg.eval_trajectories, dtype=np.int64),
                               cfg.seq_len, rng)
-        tv = tv_on_trajectories(model, fam.train, P0, st, ac)
+        tv = tv_on_trajectories(model, spec, fam.train, P0, st, ac)
         n, T = ac.shape
         traj, t = np.repeat(np.arange(n), T), np.tile(np.arange(T), n)
         for k, v in tv.items():
-            write_rows(results, name if k == "model" else k, spec.label, "mode",
+            write_rows(results, name if k == "model" else k, spec.label, f"mode-{split}",
                        np.full(n * T, eid), np.full(n * T, split == "seen"), traj, t, "tv",
                        v.reshape(-1), mode="wt" if first else "at")
             first = False
@@ -312,7 +421,7 @@ def diagnose(curves: dict, n_boot: int, seed: int = 0) -> dict:
     out = {}
     rng = np.random.default_rng([seed, 5])
     for split in ("seen", "unseen"):
-        m, er, el = (curves[k][split] for k in ("model", "ER-bayes", "EL-counts"))
+        m, er, el = (curves[k][split] for k in ("model", "ER-bayes", "EL-bayes"))
         if len(m) == 0:
             continue
         lam = fit_lambda(m.mean(0), er.mean(0), el.mean(0))
@@ -322,7 +431,7 @@ def diagnose(curves: dict, n_boot: int, seed: int = 0) -> dict:
                 for k in REFERENCES if k in curves}
         out[split] = {"lambda": lam, "lambda_ci": [float(np.percentile(boots, 2.5)),
                                                    float(np.percentile(boots, 97.5))],
-                      "distance": dist, "closer_to": "EL" if dist["EL-counts"] <
+                      "distance": dist, "closer_to": "EL" if dist["EL-bayes"] <
                       dist["ER-bayes"] else "ER", "n_envs_eval": int(len(m))}
     return out
 
@@ -352,7 +461,8 @@ def plot(all_curves: dict, edges: np.ndarray, path: Path) -> Path:
     fig, axes = plt.subplots(len(names), 2, figsize=(9, 3.2 * len(names)), squeeze=False)
     styles = {"model": ("k", "-"), "prior": ("tab:gray", ":"),
               "ER-argmax": ("tab:orange", ":"),
-              "ER-bayes": ("tab:red", "--"), "EL-counts": ("tab:blue", "--")}
+              "ER-bayes": ("tab:red", "--"), "EL-counts": ("tab:cyan", ":"),
+              "EL-bayes": ("tab:blue", "--")}
     for row, name in zip(axes, names):
         summ = summarise(all_curves[name])
         for ax, sp in zip(row, ("seen", "unseen")):
@@ -361,10 +471,50 @@ def plot(all_curves: dict, edges: np.ndarray, path: Path) -> Path:
                     continue
                 mu, ci = np.array(summ[k][sp]["mean"]), np.array(summ[k][sp]["ci"])
                 ax.plot(x, mu, color=c, ls=ls, label=name if k == "model" else k)
-                ax.fill_between(x, mu - ci, mu + ci, color=c, alpha=0.15)
+                ax.fill_between(x, np.maximum(mu - ci, 1e-3), mu + ci, color=c, alpha=0.15)
             ax.set(xscale="log", yscale="log", xlabel="context length t",
                    ylabel="TV", title=f"{name}: {sp} envs")
+            ax.set_ylim(bottom=max(ax.get_ylim()[0], 3e-3))   # ideal ER on seen envs -> 0
             ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_vs_envs(summary: dict, path: Path) -> Path | None:
+    """lambda (95% CI) and the last-bin TV of the model and the references against |E|, seen
+    and unseen; None if fewer than two models."""
+    models = sorted(summary["models"].values(), key=lambda d: d["family"]["n_envs"])
+    if len(models) < 2:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    E = np.array([d["family"]["n_envs"] for d in models])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for sp, c in (("seen", "tab:green"), ("unseen", "tab:purple")):
+        lam = np.array([d["diagnosis"][sp]["lambda"] for d in models])
+        ci = np.array([d["diagnosis"][sp]["lambda_ci"] for d in models])
+        axes[0].errorbar(E, lam, yerr=[lam - ci[:, 0], ci[:, 1] - lam], color=c, marker="o",
+                         capsize=3, label=sp)
+    axes[0].set(xscale="log", ylim=(-0.05, 1.05), xlabel="|E| (training envs)",
+                ylabel="lambda (0 = ER, 1 = EL)", title="mode of the trained model")
+    axes[0].legend(fontsize=8)
+    styles = {"model": ("k", "-", "o"), "ER-bayes": ("tab:red", "--", "s"),
+              "EL-bayes": ("tab:blue", "--", "^"), "prior": ("tab:gray", ":", "x")}
+    for ax, sp in zip(axes[1:], ("seen", "unseen")):
+        for k, (c, ls, mk) in styles.items():
+            y = [d["curves"][k][sp]["mean"][-1] for d in models]
+            e = [d["curves"][k][sp]["ci"][-1] for d in models]
+            ax.errorbar(E, y, yerr=e, color=c, ls=ls, marker=mk, capsize=3,
+                        label="trained model" if k == "model" else k)
+        last = models[0]["bins"][-2:]
+        ax.set(xscale="log", xlabel="|E| (training envs)", ylabel=f"TV at t in [{last[0]}, "
+               f"{last[1]})", title=f"{sp} envs, end of context")
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -374,25 +524,28 @@ def plot(all_curves: dict, edges: np.ndarray, path: Path) -> Path:
 def report_md(summary: dict, command: str) -> str:
     lines = ["# Which mode is the trained model in?", "",
              f"Command: `{command}`", "",
-             "lambda: model_TV(t) ~ lambda EL-counts + (1 - lambda) ER-bayes (linear least "
+             "lambda: model_TV(t) ~ lambda EL-bayes + (1 - lambda) ER-bayes (linear least "
              "squares over log bins of t; 95% bootstrap CI over envs). Distances: RMS over bins "
              "of model minus ideal curve; prior = the context-free mean of the training envs. "
-             "lambda "
-             "is only meaningful where the model curve lies near the ER/EL curves (small "
-             "d(ER-bayes) or d(EL)); a model near `prior` uses no context.", "",
-             "| model | envs | lambda | 95% CI | d(ER-argmax) | d(ER-bayes) | d(EL) | d(prior) "
-             "| closer (ER/EL) |", "|---|---|---|---|---|---|---|---|---|"]
+             "lambda is only meaningful where the model curve lies near the ER/EL curves (small "
+             "d(ER-bayes) or d(EL-bayes)); a model near `prior` uses no context.", "",
+             "| model | envs | lambda | 95% CI | d(ER-argmax) | d(ER-bayes) | d(EL-counts) "
+             "| d(EL-bayes) | d(prior) | closer (ER/EL) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, d in summary["models"].items():
         for sp, r in d["diagnosis"].items():
             lo, hi = r["lambda_ci"]
             dd = r["distance"]
             lines.append(f"| {name} | {sp} ({r['n_envs_eval']}) | {r['lambda']:.2f} | "
                          f"[{lo:.2f}, {hi:.2f}] | {dd['ER-argmax']:.3f} | {dd['ER-bayes']:.3f} "
-                         f"| {dd['EL-counts']:.3f} | {dd.get('prior', float('nan')):.3f} "
+                         f"| {dd['EL-counts']:.3f} | {dd['EL-bayes']:.3f} "
+                         f"| {dd.get('prior', float('nan')):.3f} "
                          f"| {r['closer_to']} |")
     lines += ["", "Final training loss: " + ", ".join(
         f"{n} {d['final_loss']:.4f}" for n, d in summary["models"].items()),
         "", f"Seconds: {summary['seconds']:.1f}", "", "![TV vs t](mode.png)", ""]
+    if len(summary["models"]) > 1:
+        lines += ["![lambda and TV vs |E|](mode_vs_envs.png)", ""]
     return "\n".join(lines)
 
 
@@ -404,12 +557,7 @@ def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
     out = Path(out)
     cfg = cfg or ModeConfig()
     if not runs:
-        runs = []
-        for E in cfg.env_counts:
-            name = f"gsa-E{E}"
-            log(f"training {name}")
-            model, losses = train_model(cfg, E, log)
-            runs.append(save_run(out / "runs" / name, name, cfg, E, model, losses))
+        runs = train_all(cfg, out / "runs", log)
     loaded = [load_run(r) for r in runs]     # fail early on a bad run dir
     (out / "results").mkdir(parents=True, exist_ok=True)
     summary, all_curves = {"models": {}, "command": command}, {}
@@ -427,6 +575,7 @@ def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
     summary["seconds"] = time.time() - t0
     edges = np.array(next(iter(summary["models"].values()))["bins"])
     plot(all_curves, edges, out / "mode.png")
+    plot_vs_envs(summary, out / "mode_vs_envs.png")
     _atomic(out / "mode.json", lambda p: p.write_text(json.dumps(summary, indent=1)))
     (out / "report.md").write_text(report_md(summary, command))
     return summary

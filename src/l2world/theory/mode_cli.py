@@ -13,7 +13,7 @@ def _mode(a: argparse.Namespace) -> None:
 
     from l2world.theory.mode import preset_config, run_mode
 
-    cfg = preset_config(a.preset)
+    cfg = preset_config(a.preset, a.set)
     command = "l2world " + " ".join(shlex.quote(x) for x in sys.argv[1:]) if sys.argv[1:] \
         else f"l2world theory mode --out {a.out} --preset {a.preset}"
     s = run_mode(Path(a.out), cfg, [Path(r) for r in a.run or ()], command=command)
@@ -31,6 +31,8 @@ def add_mode_parser(theory_subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output: runs/, results/*.csv.gz, mode.json, mode.png, report.md")
     p.add_argument("--preset", default="cpu", help=f"one of {', '.join(PRESETS)}")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override ModeConfig fields, e.g. steps=2000 env_counts=[4,64,1024]")
     p.add_argument("--run", nargs="+", metavar="RUN",
                    help="diagnose these existing run dirs instead of training")
     p.set_defaults(func=_mode)
