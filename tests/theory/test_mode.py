@@ -151,16 +151,48 @@ def test_bad_input(tmp_path):
     assert "\n" not in str(e.value)
 
 
-def test_many_env_model_learns_in_context(tmp_path):
-    """A 1-layer model trained on 512 envs of a 3-state Markov-chain family predicts unseen envs
-    from its context: late in the trajectory its TV is well below the context-free prior's
+def test_few_env_model_recognises_and_many_env_model_learns_in_context(tmp_path):
+    """1-layer models on a 3-state Markov-chain family. Trained on 2 envs, the model's unseen
+    curve tracks ER-bayes, not EL-bayes (measured RMS distance 0.012 against 0.200). Trained on
+    512 envs, late in the trajectory its unseen TV is well below the context-free prior's
     (measured 0.154 against 0.291; EL-bayes 0.125)."""
     from l2world.theory.mode import evaluate_run
 
-    cfg = preset_config("tiny", n_states=3, n_actions=1, env_counts=(512,), d_model=16,
-                        n_layers=1, n_heads=2, n_slots=4, steps=300, batch_size=16, seq_len=64,
-                        eval_trajectories=8, n_unseen=6, n_seen_eval=2)
-    model, _ = train_model(cfg, 512)
-    c = evaluate_run(model.eval(), cfg.spec(512), cfg, tmp_path / "r.csv.gz", "m")
-    late = {k: c[k]["unseen"][:, -2:].mean() for k in ("model", "prior", "EL-bayes")}
+    kw = dict(n_states=3, n_actions=1, d_model=16, n_layers=1, n_heads=2, n_slots=4,
+              steps=300, batch_size=16, seq_len=64, eval_trajectories=8, n_unseen=6,
+              n_seen_eval=2)
+    out = {}
+    for E in (2, 512):
+        cfg = preset_config("tiny", env_counts=(E,), **kw)
+        model, _ = train_model(cfg, E)
+        out[E] = evaluate_run(model.eval(), cfg.spec(E), cfg, tmp_path / f"{E}.csv.gz", "m")
+    d = diagnose(out[2], 10)["unseen"]["distance"]
+    assert d["ER-bayes"] < 0.5 * d["EL-bayes"], d
+    late = {k: out[512][k]["unseen"][:, -2:].mean() for k in ("model", "prior", "EL-bayes")}
     assert late["model"] < late["prior"] - 0.08, late
+
+
+def test_terminated_parallel_run_keeps_finished_models_and_resumes(tmp_path):
+    """SIGTERM while two worker processes train: exit 130, every model dir on disk is complete,
+    and the same command then trains only what is missing."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cmd = [sys.executable, "-m", "l2world.cli", "theory", "mode", "--out", str(tmp_path),
+           "--preset", "tiny", "--set", "steps=1500", "env_counts=[2,3,5]", "workers=2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not list(tmp_path.glob("runs/*/model.pt")) and time.time() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err, err
+    done = {p.parent.name for p in tmp_path.glob("runs/*/model.pt")}
+    assert done and done < {"gsa-E2", "gsa-E3", "gsa-E5"}
+    for d in tmp_path.glob("runs/*"):                   # no half-written run dirs
+        assert (d / "model.pt").is_file() == (d / "config.json").is_file()
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    assert all(f"{n}: already trained" in out for n in done), out
+    assert (tmp_path / "report.md").is_file()

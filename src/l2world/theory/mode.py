@@ -323,13 +323,41 @@ def train_all(cfg: ModeConfig, runs_dir: Path, log=print) -> list[Path]:
         for E in todo:
             _train_and_save(cfg, E, runs[E])
     elif todo:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(min(cfg.workers, len(todo)), mp.get_context("spawn")) as pool:
-            for f in [pool.submit(_train_and_save, cfg, E, runs[E]) for E in todo]:
-                f.result()
+        _train_in_processes(cfg, todo, runs)
     return list(runs.values())
+
+
+def _train_in_processes(cfg: ModeConfig, todo: list[int], runs: dict) -> None:
+    """One spawned process per model, ``cfg.workers`` at a time. On an interrupt, SIGTERM or a
+    failed model the others are terminated: what is on disk is finished models only."""
+    import multiprocessing as mp
+    import signal
+
+    def _terminate(signum, frame):
+        raise KeyboardInterrupt("terminated")
+
+    ctx, pending, running = mp.get_context("spawn"), list(todo), []
+    old = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        while pending or running:
+            while pending and len(running) < cfg.workers:
+                E = pending.pop(0)
+                proc = ctx.Process(target=_train_and_save, args=(cfg, E, runs[E]),
+                                   name=f"gsa-E{E}")
+                proc.start()
+                running.append((E, proc))
+            time.sleep(0.1)
+            for E, proc in list(running):
+                if proc.exitcode is not None:
+                    running.remove((E, proc))
+                    if proc.exitcode != 0:
+                        raise L2WorldError(f"training gsa-E{E} failed (exit code "
+                                           f"{proc.exitcode}; its traceback is above)")
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        for _, proc in running:
+            proc.terminate()
+            proc.join()
 
 
 # ----------------------------------------------------------------------------- evaluation
