@@ -29,8 +29,9 @@ for a fresh env of the family; theory.learners.el_family). lambda = 0 is pure en
 recognition, 1 pure in-context learning. EL-counts (plain counts, uniform where a query is
 unseen: the estimator Theorem 1 bounds) is reported too, but it is a poor learner at small t and
 not the target a trained model converges to. lambda's CI is a bootstrap over envs (envs
-resampled with replacement, curves and fit redone). Also reported: the RMS distance (over bins) of the model curve to each ideal curve
-and to ``prior``, the context-free mean of the training envs (a model that ignores context).
+resampled with replacement, curves and fit redone). Also reported: the RMS distance (over
+bins) of the model curve to each ideal curve and to ``prior``, the context-free mean of the
+training envs (a model that ignores context).
 
 Run directory (``save_run``/``load_run``): ``config.json`` (family, model and train configs,
 loss curve) and ``model.pt`` (state dict), both written atomically.
