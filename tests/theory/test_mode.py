@@ -196,3 +196,23 @@ def test_terminated_parallel_run_keeps_finished_models_and_resumes(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     assert all(f"{n}: already trained" in out for n in done), out
     assert (tmp_path / "report.md").is_file()
+
+
+def test_terminated_single_process_run_exits_130(tmp_path):
+    """One model, trained in the CLI's own process: SIGTERM also ends it with exit 130 and
+    leaves no half-written run dir."""
+    import signal
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "l2world.cli", "theory", "mode", "--out", str(tmp_path),
+           "--preset", "tiny", "--set", "steps=5000", "env_counts=[2]"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stdout:                             # wait until training is under way
+        if "step" in line and "loss" in line:
+            break
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err, err
+    assert not (tmp_path / "runs/gsa-E2/model.pt").exists()
+    assert not (tmp_path / "runs/gsa-E2/config.json").exists()

@@ -10,8 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  # noqa: E402
 from l2world.errors import L2WorldError  # noqa: E402
+from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  # noqa: E402
 from l2world.eval.results import read_results, result_files  # noqa: E402
 
 DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]

@@ -42,6 +42,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,13 +124,11 @@ PRESETS: dict[str, dict] = {
 
 
 def preset_config(name: str, overrides=(), **kw) -> ModeConfig:
-    """ModeConfig from a preset, then ``key=value`` strings (``--set``) and keyword values."""
+    """ModeConfig from a preset, then ``key=value`` strings (``--set``), then keyword values."""
     from l2world.config import build
 
-    return build(ModeConfig, PRESETS, [name], [*overrides, *(f"{k}={json.dumps(v)}"
-                                                           if not isinstance(v, str)
-                                                           else f"{k}={v}"
-                                                           for k, v in kw.items())])
+    cfg = build(ModeConfig, PRESETS, [name], list(overrides))
+    return dataclasses.replace(cfg, **kw) if kw else cfg
 
 
 TOKENS = ("transition", "state-action")
@@ -320,25 +320,32 @@ def train_all(cfg: ModeConfig, runs_dir: Path, log=print) -> list[Path]:
     if todo:
         log(f"training {', '.join(f'gsa-E{E}' for E in todo)} "
             f"({min(cfg.workers, len(todo))} at a time)")
-    if cfg.workers == 1 or len(todo) == 1:
-        for E in todo:
-            _train_and_save(cfg, E, runs[E])
-    elif todo:
-        _train_in_processes(cfg, todo, runs)
+    # SIGTERM stops the job like Ctrl-C (the CLI exits 130); a model being trained is lost,
+    # finished ones are on disk
+    main = threading.current_thread() is threading.main_thread()   # signal needs main
+    old = signal.signal(signal.SIGTERM, _terminate) if main else None
+    try:
+        if cfg.workers == 1 or len(todo) == 1:
+            for E in todo:
+                _train_and_save(cfg, E, runs[E])
+        elif todo:
+            _train_in_processes(cfg, todo, runs)
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old)
     return list(runs.values())
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt("terminated")
 
 
 def _train_in_processes(cfg: ModeConfig, todo: list[int], runs: dict) -> None:
     """One spawned process per model, ``cfg.workers`` at a time. On an interrupt, SIGTERM or a
     failed model the others are terminated: what is on disk is finished models only."""
     import multiprocessing as mp
-    import signal
-
-    def _terminate(signum, frame):
-        raise KeyboardInterrupt("terminated")
 
     ctx, pending, running = mp.get_context("spawn"), list(todo), []
-    old = signal.signal(signal.SIGTERM, _terminate)
     try:
         while pending or running:
             while pending and len(running) < cfg.workers:
@@ -355,7 +362,6 @@ def _train_in_processes(cfg: ModeConfig, todo: list[int], runs: dict) -> None:
                         raise L2WorldError(f"training gsa-E{E} failed (exit code "
                                            f"{proc.exitcode}; its traceback is above)")
     finally:
-        signal.signal(signal.SIGTERM, old)
         for _, proc in running:
             proc.terminate()
             proc.join()
