@@ -1,4 +1,4 @@
-"""Environments: cart-poles with randomised physics, their scopes, and a per-task expert."""
+"""Environments: random cart-poles (``envs.cartpole``) and procedural 3-D mazes (``envs.maze``)."""
 
 from __future__ import annotations
 
@@ -6,16 +6,22 @@ import gymnasium as gym
 
 from l2world.envs.cartpole import (
     PARAM_NAMES,
+    SCOPES,
     CartPoleParams,
     RandomCartPoleEnv,
+    Scope,
+    VectorCartPole,
+    behaviour_action,
     cartpole_step,
     cartpole_terminated,
     check_params,
+    expert_action,
+    get_scope,
+    in_scope,
+    lqr_gains,
     params_env_id,
+    sample_params,
 )
-from l2world.envs.expert import behaviour_action, expert_action, lqr_gains
-from l2world.envs.scopes import SCOPES, Scope, get_scope, in_scope, sample_params
-from l2world.envs.vector_cartpole import VectorCartPole
 
 ENV_ID = "l2world/RandomCartPole-v0"
 
@@ -30,7 +36,7 @@ def register_envs() -> None:
         return
     gym.register(
         id=ENV_ID,
-        entry_point="l2world.envs.cartpole:RandomCartPoleEnv",
+        entry_point="l2world.envs.cartpole.env:RandomCartPoleEnv",
         max_episode_steps=500,  # as CartPole-v1
         reward_threshold=475.0,
     )

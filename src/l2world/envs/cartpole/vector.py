@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from l2world.envs.cartpole import cartpole_step, cartpole_terminated, check_params
+from l2world.envs.cartpole.env import cartpole_step, cartpole_terminated, check_params
 
 
 class VectorCartPole:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from l2world.envs.cartpole import TAU, check_params
+from l2world.envs.cartpole.env import TAU, check_params
 
 # Only the sign of u = -K s is used and K is invariant to scaling Q and R together, so what
 # matters is their ratio. Among the diagonal Q and R we tried, all balance every scope12 task

@@ -12,8 +12,8 @@ from l2world.envs import (
     lqr_gains,
     sample_params,
 )
-from l2world.envs.cartpole import TAU
-from l2world.envs.expert import LQR_Q, LQR_R, linearised_dynamics, solve_dare
+from l2world.envs.cartpole.env import TAU
+from l2world.envs.cartpole.expert import LQR_Q, LQR_R, linearised_dynamics, solve_dare
 
 
 def _survival(params, policy, rng, steps=200):

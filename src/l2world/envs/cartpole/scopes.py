@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from l2world.envs.cartpole import PARAM_NAMES
+from l2world.envs.cartpole.env import PARAM_NAMES
 
 # Rejection sampling draws blocks of this many candidates at least; it keeps the number of
 # rng calls small for scopes that reject little (scope2 rejects about 0.5 % of its box).
