@@ -1,4 +1,5 @@
-"""theory.mode: world model parity, training, the lambda fit, the tiny end-to-end run, errors."""
+"""theory.mode: world model parity, training, the lambda fit and the verdict, the tiny
+end-to-end run, training seeds, deterministic interrupts, errors."""
 
 import argparse
 import json
@@ -9,8 +10,10 @@ import torch
 
 from l2world.config import ConfigError
 from l2world.errors import L2WorldError
-from l2world.theory.mode import (WorldModel, WorldModelConfig, diagnose, fit_lambda,
-                                 load_run, prefix_counts, preset_config, train_model)
+from l2world.eval.results import read_results
+from l2world.theory.mode import (REFERENCES, SignalAt, WorldModel, WorldModelConfig,
+                                 diagnose, evaluate_run, fit_lambda, load_run, log_bins,
+                                 prefix_counts, preset_config, run_mode, train_model, verdict)
 from l2world.theory.mode_cli import add_mode_parser
 
 
@@ -94,13 +97,68 @@ def test_lambda_recovers_mixture():
     el = 1.0 / np.sqrt(t) + rng.normal(0, 0.01, (10, 8))
     model = 0.3 * el + 0.7 * er + rng.normal(0, 0.005, (10, 8))
     assert fit_lambda(model.mean(0), er.mean(0), el.mean(0)) == pytest.approx(0.3, abs=0.03)
-    curves = {"model": {"seen": model, "unseen": model}, "ER-bayes": {"seen": er, "unseen": er},
-              "ER-argmax": {"seen": er, "unseen": er}, "EL-counts": {"seen": el, "unseen": el},
-              "EL-bayes": {"seen": el, "unseen": el}}
-    d = diagnose(curves, 200)["unseen"]
+    d = diagnose(_curves(model, er, el, np.full_like(er, 0.9)), 200)["unseen"]
     assert d["lambda_ci"][0] <= 0.3 <= d["lambda_ci"][1]
     assert fit_lambda(el.mean(0), er.mean(0), el.mean(0)) == pytest.approx(1.0)
     assert fit_lambda(er.mean(0), er.mean(0), el.mean(0)) == pytest.approx(0.0)
+
+
+def test_lambda_is_the_projection_and_clips_outside_the_segment():
+    """Exact values: an interior mixture gives its weight; a curve past either end gives that
+    end (not the unclipped projection, -0.5 or 1.5); ER = EL gives 0.5."""
+    er, el = np.array([0.4, 0.3, 0.3, 0.2]), np.array([0.3, 0.2, 0.1, 0.05])
+    assert fit_lambda(0.7 * el + 0.3 * er, er, el) == pytest.approx(0.7, abs=1e-12)
+    off = np.array([0.01, -0.01, 0.0, 0.0])         # orthogonal to el - er: no effect
+    assert np.dot(off, el - er) == pytest.approx(0)
+    assert fit_lambda(0.7 * el + 0.3 * er + off, er, el) == pytest.approx(0.7, abs=1e-12)
+    assert fit_lambda(er - 0.5 * (el - er), er, el) == 0.0
+    assert fit_lambda(el + 0.5 * (el - er), er, el) == 1.0
+    assert fit_lambda(er, er, er) == 0.5
+
+
+def _curves(model, er, el, prior):
+    both = lambda x: {"seen": x, "unseen": x}          # noqa: E731
+    return {"model": both(model), "ER-bayes": both(er), "EL-bayes": both(el),
+            "ER-argmax": both(er), "EL-counts": both(el), "prior": both(prior)}
+
+
+def test_verdict_uses_the_distance_to_the_prior():
+    t = np.arange(1, 9)
+    er, el = np.tile(0.3 / t, (4, 1)), np.tile(0.3 / np.sqrt(t), (4, 1))
+    prior = np.full((4, 8), 0.32)
+    assert diagnose(_curves(er, er, el, prior), 10)["seen"]["verdict"] == "ER"
+    assert diagnose(_curves(el, er, el, prior), 10)["seen"]["verdict"] == "EL"
+    d = diagnose(_curves(prior, er, el, prior), 10)["seen"]
+    # flat at the prior: the projection puts it at the EL end, the verdict does not
+    assert d["lambda"] > 0.5 and d["distance"]["prior"] == 0 and d["verdict"] == "no ICL"
+    assert verdict({"ER-bayes": 0.1, "EL-bayes": 0.2, "prior": 0.1}) == "ER"   # ties: not
+    assert verdict({"ER-bayes": 0.3, "EL-bayes": 0.2, "prior": 0.1}) == "no ICL"
+
+
+class _PriorModel(torch.nn.Module):
+    """A world model that ignores its context: it predicts the mean of the training envs."""
+
+    def __init__(self, train):
+        super().__init__()
+        self.logp = torch.log(torch.from_numpy(train.mean(0)))
+
+    def forward(self, states, actions, state=None):
+        return self.logp[states, actions], state
+
+
+def test_context_ignoring_model_gets_no_icl(tmp_path):
+    from l2world.theory.mdp import make_family
+
+    cfg = preset_config("tiny", n_seen_eval=4, n_unseen=4, seq_len=64)
+    spec = cfg.spec(16)
+    curves = evaluate_run(_PriorModel(make_family(spec).train), spec, cfg,
+                          tmp_path / "r.csv.gz", "prior-model")
+    d = diagnose(curves, 50)
+    for split in ("seen", "unseen"):
+        assert d[split]["distance"]["prior"] < 1e-12, d[split]
+        assert d[split]["verdict"] == "no ICL", d[split]
+    # what the lambda fit alone says of it on seen envs: "EL"
+    assert d["seen"]["lambda"] > 0.9
 
 
 def test_tiny_end_to_end(tmp_path):
@@ -110,8 +168,29 @@ def test_tiny_end_to_end(tmp_path):
               "results/gsa-E16.csv.gz", "runs/gsa-E2/config.json", "runs/gsa-E16/model.pt"):
         assert (tmp_path / f).is_file(), f
     s = json.loads((tmp_path / "mode.json").read_text())
-    for d in s["models"].values():
-        assert 0 <= d["diagnosis"]["unseen"]["lambda"] <= 1
+    for name, d in s["models"].items():
+        res = read_results([tmp_path / f"results/{name}.csv.gz"])
+        edges = log_bins(32)
+        for sp, r in d["diagnosis"].items():
+            # the binned curves are the results rows, averaged per env and bin then over envs
+            for k in ("model", *REFERENCES):
+                m = (res["model"] == (name if k == "model" else k)) & (
+                    res["dataset"] == f"mode-{sp}")
+                per_env = [[res["value"][m & (res["env_id"] == e) & (res["t"] >= lo)
+                                         & (res["t"] < hi)].mean()
+                            for lo, hi in zip(edges[:-1], edges[1:])]
+                           for e in dict.fromkeys(res["env_id"][m])]
+                # (the results file stores 7 significant digits)
+                np.testing.assert_allclose(np.mean(per_env, 0), d["curves"][k][sp]["mean"],
+                                           rtol=1e-5)
+            # lambda, distances and verdict are those of the curves in mode.json
+            c = {k: np.array(d["curves"][k][sp]["mean"]) for k in ("model", *REFERENCES)}
+            assert r["lambda"] == pytest.approx(fit_lambda(c["model"], c["ER-bayes"],
+                                                           c["EL-bayes"]), abs=1e-12)
+            dist = {k: float(np.sqrt(((c["model"] - c[k]) ** 2).mean())) for k in REFERENCES}
+            assert r["distance"] == pytest.approx(dist, abs=1e-12)
+            assert r["verdict"] == verdict(dist)
+    assert "| verdict |" in (tmp_path / "report.md").read_text()
     # re-diagnose an existing run
     out2 = tmp_path / "again"
     a = _parser().parse_args(["theory", "mode", "--out", str(out2), "--preset", "tiny",
@@ -173,46 +252,69 @@ def test_few_env_model_recognises_and_many_env_model_learns_in_context(tmp_path)
 
 
 def test_terminated_parallel_run_keeps_finished_models_and_resumes(tmp_path):
-    """SIGTERM while two worker processes train: exit 130, every model dir on disk is complete,
-    and the same command then trains only what is missing."""
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    cmd = [sys.executable, "-m", "l2world.cli", "theory", "mode", "--out", str(tmp_path),
-           "--preset", "tiny", "--set", "steps=1500", "env_counts=[2,3,5]", "workers=2"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while not list(tmp_path.glob("runs/*/model.pt")) and time.time() < deadline:
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted" in err, err
+    """SIGTERM while worker processes train, sent at a known step: the third model's worker
+    signals the parent at its step 2 and then waits, so it can never finish, and it only
+    starts once one of the first two has finished. Every model dir on disk is complete, and
+    the same command then trains only what is missing."""
+    cfg = preset_config("tiny", env_counts=(2, 3, 5), steps=6, workers=2, bootstrap=10)
+    with pytest.raises(KeyboardInterrupt, match="terminated"):
+        run_mode(tmp_path, cfg, log=lambda m: None, on_step=SignalAt(5, 2, parent=True))
     done = {p.parent.name for p in tmp_path.glob("runs/*/model.pt")}
-    assert done and done < {"gsa-E2", "gsa-E3", "gsa-E5"}
+    assert done & {"gsa-E2", "gsa-E3"} and "gsa-E5" not in done, done
     for d in tmp_path.glob("runs/*"):                   # no half-written run dirs
         assert (d / "model.pt").is_file() == (d / "config.json").is_file()
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-    assert all(f"{n}: already trained" in out for n in done), out
-    assert (tmp_path / "report.md").is_file()
+    lines = []
+    run_mode(tmp_path, cfg, log=lines.append)
+    assert all(any(f"{n}: already trained" in m for m in lines) for n in done), lines
+    assert (tmp_path / "runs/gsa-E5/model.pt").is_file() and (tmp_path / "report.md").is_file()
 
 
-def test_terminated_single_process_run_exits_130(tmp_path):
-    """One model, trained in the CLI's own process: SIGTERM also ends it with exit 130 and
-    leaves no half-written run dir."""
-    import signal
-    import subprocess
-    import sys
+def test_terminated_single_process_run_exits_130(tmp_path, monkeypatch, capsys):
+    """One model, trained in the CLI's own process: SIGTERM at its step 3 ends the command
+    with exit 130 and leaves no half-written run dir."""
+    from l2world import cli
+    from l2world.theory import mode
 
-    cmd = [sys.executable, "-m", "l2world.cli", "theory", "mode", "--out", str(tmp_path),
-           "--preset", "tiny", "--set", "steps=5000", "env_counts=[2]"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    for line in proc.stdout:                             # wait until training is under way
-        if "step" in line and "loss" in line:
-            break
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted" in err, err
+    train = mode.train_model
+    monkeypatch.setattr(mode, "train_model", lambda *a, **k: train(
+        *a, **{**k, "on_step": SignalAt(2, 3)}))
+    code = cli.main(["theory", "mode", "--out", str(tmp_path), "--preset", "tiny",
+                     "--set", "steps=50", "env_counts=[2]"])
+    assert code == 130 and "interrupted: terminated" in capsys.readouterr().err
     assert not (tmp_path / "runs/gsa-E2/model.pt").exists()
     assert not (tmp_path / "runs/gsa-E2/config.json").exists()
+
+
+def test_seeds_train_each_env_count_and_aggregate_over_seeds(tmp_path):
+    """--seeds 2: seed 0 is the single-seed model (same bytes as a seeds=1 run), seed 1 a
+    different one on the same family; the seed interval is the t-interval of the seeds'
+    lambdas; the figure and the seed table are written."""
+    from scipy import stats
+
+    from l2world.theory.mode_report import over_seeds
+
+    a = _parser().parse_args(["theory", "mode", "--out", str(tmp_path), "--preset", "tiny",
+                              "--seeds", "2", "--set", "steps=8", "bootstrap=10", "workers=1"])
+    a.func(a)
+    single = tmp_path / "single"
+    run_mode(single, preset_config("tiny", env_counts=(2,), steps=8, bootstrap=10),
+             log=lambda m: None)
+    w0 = torch.load(tmp_path / "runs/gsa-E2/model.pt")
+    w1 = torch.load(tmp_path / "runs/gsa-E2-s1/model.pt")
+    ws = torch.load(single / "runs/gsa-E2/model.pt")
+    assert all(torch.equal(w0[k], ws[k]) for k in w0)
+    assert not all(torch.equal(w0[k], w1[k]) for k in w0)
+    m1, spec1, _ = load_run(tmp_path / "runs/gsa-E16-s1")
+    assert m1["mode"]["train_seed"] == 1 and spec1 == preset_config("tiny").spec(16)
+    s = json.loads((tmp_path / "mode.json").read_text())
+    assert set(s["models"]) == {"gsa-E2", "gsa-E2-s1", "gsa-E16", "gsa-E16-s1"}
+    assert s["by_envs"] == json.loads(json.dumps(over_seeds(s)))
+    r = s["by_envs"]["16"]["unseen"]
+    lams = [s["models"][n]["diagnosis"]["unseen"]["lambda"] for n in ("gsa-E16", "gsa-E16-s1")]
+    assert r["lambda_seeds"] == lams and r["seeds"] == [0, 1]
+    half = stats.t.ppf(0.975, 1) * np.std(lams, ddof=1) / np.sqrt(2)
+    assert r["lambda_ci_seeds"] == pytest.approx([np.mean(lams) - half, np.mean(lams) + half])
+    assert (tmp_path / "mode_vs_envs.png").is_file()
+    assert "lambda per seed" in (tmp_path / "report.md").read_text()
+    with pytest.raises(ConfigError, match="seeds"):
+        preset_config("tiny", seeds=0)

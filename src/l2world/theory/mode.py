@@ -31,7 +31,13 @@ unseen: the estimator Theorem 1 bounds) is reported too, but it is a poor learne
 not the target a trained model converges to. lambda's CI is a bootstrap over envs (envs
 resampled with replacement, curves and fit redone). Also reported: the RMS distance (over
 bins) of the model curve to each ideal curve and to ``prior``, the context-free mean of the
-training envs (a model that ignores context).
+training envs (a model that ignores context). The verdict (``verdict``) is "no ICL" where the
+model is closer to the prior than to both ER-bayes and EL-bayes (lambda is a projection: a flat
+curve at the prior gets lambda ~ 1 on seen envs), else the nearer of "ER" and "EL".
+
+Training seeds: ``seeds`` models per |E| (``train_seed`` 0 .. seeds - 1: model init and batch
+order; the family and the evaluation trajectories stay), aggregated over seeds in
+``theory.mode_report``, which also writes the figures and the report.
 
 Run directory (``save_run``/``load_run``): ``config.json`` (family, model and train configs,
 loss curve) and ``model.pt`` (state dict), both written atomically.
@@ -92,13 +98,17 @@ class ModeConfig:
     bootstrap: int = 1000          # bootstrap resamples of the lambda fit
     threads: int = 1               # torch CPU threads per training process
     workers: int = 2               # models trained at the same time (one process each)
+    seeds: int = 1                 # training seeds per |E| (train_seed 0 .. seeds - 1)
+    train_seed: int = 0            # of one model: its init and batch order (not the family)
 
     def __post_init__(self):
         object.__setattr__(self, "env_counts", tuple(int(e) for e in self.env_counts))
         for name in ("steps", "batch_size", "seq_len", "eval_trajectories", "n_seen_eval",
-                     "bootstrap", "threads", "workers"):
+                     "bootstrap", "threads", "workers", "seeds"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"ModeConfig.{name}: must be >= 1, got {getattr(self, name)!r}")
+        if self.train_seed < 0:
+            raise ConfigError(f"ModeConfig.train_seed: must be >= 0, got {self.train_seed!r}")
         if not self.env_counts or min(self.env_counts) < 1:
             raise ConfigError(f"ModeConfig.env_counts: must be >= 1, got {self.env_counts!r}")
         self.spec(self.env_counts[0])   # FamilySpec validates the family fields
@@ -224,11 +234,41 @@ def sample_batch(P: np.ndarray, env: np.ndarray, T: int, rng: np.random.Generato
     return states, actions
 
 
-def train_model(cfg: ModeConfig, n_envs: int, log=None) -> tuple[WorldModel, list[float]]:
-    """Cross-entropy training on fresh trajectories of the family's first n_envs envs."""
+def _training_streams(cfg: ModeConfig, n_envs: int) -> tuple[int, np.random.Generator]:
+    """(torch seed, batch rng) of one model. train_seed 0 keeps the streams of the runs made
+    before training seeds existed (their documented numbers repeat); others get their own."""
+    if cfg.train_seed == 0:
+        return cfg.seed, np.random.default_rng([cfg.seed, n_envs, 7])
+    ss = np.random.SeedSequence([cfg.seed, n_envs, 7, cfg.train_seed])
+    return int(ss.generate_state(1)[0]), np.random.default_rng(ss)
+
+
+@dataclass(frozen=True)
+class SignalAt:
+    """A deterministic interrupt for tests, as ``train_model``'s ``on_step``: after step
+    ``step`` of the model with ``n_envs`` envs, SIGTERM this process (``parent=False``: its
+    handler runs before the next step), or SIGTERM the parent and wait to be terminated
+    (``parent=True``: a training worker, which then never finishes)."""
+
+    n_envs: int
+    step: int
+    parent: bool = False
+
+    def __call__(self, n_envs: int, step: int) -> None:
+        if (n_envs, step) != (self.n_envs, self.step):
+            return
+        os.kill(os.getppid() if self.parent else os.getpid(), signal.SIGTERM)
+        while self.parent:
+            time.sleep(1)
+
+
+def train_model(cfg: ModeConfig, n_envs: int, log=None,
+                on_step=None) -> tuple[WorldModel, list[float]]:
+    """Cross-entropy training on fresh trajectories of the family's first n_envs envs;
+    ``on_step(n_envs, step)`` is called after every optimiser step (1-based)."""
     torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng([cfg.seed, n_envs, 7])
+    torch_seed, rng = _training_streams(cfg, n_envs)
+    torch.manual_seed(torch_seed)
     P = make_family(cfg.spec(n_envs)).train
     model = WorldModel(cfg.model_config())
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -246,8 +286,11 @@ def train_model(cfg: ModeConfig, n_envs: int, log=None) -> tuple[WorldModel, lis
         opt.step()
         sched.step()
         losses.append(loss.item())
+        if on_step:
+            on_step(n_envs, i + 1)
         if log and (i + 1) % max(1, cfg.steps // 5) == 0:
-            log(f"  |E|={n_envs} step {i + 1}/{cfg.steps} loss {np.mean(losses[-20:]):.4f}")
+            log(f"  {run_name(n_envs, cfg.train_seed)} step {i + 1}/{cfg.steps} "
+                f"loss {np.mean(losses[-20:]):.4f}")
     return model, losses
 
 
@@ -285,7 +328,12 @@ def load_run(run: Path) -> tuple[dict, FamilySpec, WorldModel]:
 
 # keys that do not change a trained model's weights (evaluation, speed, the other models)
 _EVAL_ONLY = ("env_counts", "n_unseen", "n_seen_eval", "eval_trajectories", "bootstrap",
-              "threads", "workers")
+              "threads", "workers", "seeds")
+
+
+def run_name(n_envs: int, train_seed: int = 0) -> str:
+    """gsa-E<|E|> for training seed 0 (the name runs had before seeds), gsa-E<|E|>-s<k>."""
+    return f"gsa-E{n_envs}" + (f"-s{train_seed}" if train_seed else "")
 
 
 def _trained_with(run: Path, cfg: ModeConfig) -> bool:
@@ -293,7 +341,8 @@ def _trained_with(run: Path, cfg: ModeConfig) -> bool:
     there was trained with another config (never overwritten)."""
     if not ((run / "config.json").is_file() and (run / "model.pt").is_file()):
         return False
-    old = json.loads((run / "config.json").read_text())["mode"]
+    # runs written before training seeds existed were trained with train_seed 0
+    old = {"train_seed": 0, **json.loads((run / "config.json").read_text())["mode"]}
     new = json.loads(json.dumps(dataclasses.asdict(cfg)))
     diff = sorted(k for k in set(old) | set(new)
                   if k not in _EVAL_ONLY and old.get(k) != new.get(k))
@@ -303,33 +352,36 @@ def _trained_with(run: Path, cfg: ModeConfig) -> bool:
     return True
 
 
-def _train_and_save(cfg: ModeConfig, n_envs: int, run: Path) -> Path:
-    name = f"gsa-E{n_envs}"
-    model, losses = train_model(cfg, n_envs, log=lambda m: print(m, flush=True))
-    return save_run(run, name, cfg, n_envs, model, losses)
+def _train_and_save(cfg: ModeConfig, n_envs: int, run: Path, on_step=None) -> Path:
+    model, losses = train_model(cfg, n_envs, log=lambda m: print(m, flush=True),
+                                on_step=on_step)
+    return save_run(run, run_name(n_envs, cfg.train_seed), cfg, n_envs, model, losses)
 
 
-def train_all(cfg: ModeConfig, runs_dir: Path, log=print) -> list[Path]:
-    """Train a model per |E| of cfg into runs_dir/gsa-E<|E|>, ``cfg.workers`` at a time (one
-    process each). Models already there with the same config are kept (a killed job resumes
-    at model granularity; every finished model is on disk)."""
-    runs = {E: Path(runs_dir) / f"gsa-E{E}" for E in cfg.env_counts}
-    todo = [E for E, r in runs.items() if not _trained_with(r, cfg)]
-    for E in sorted(set(runs) - set(todo)):
-        log(f"gsa-E{E}: already trained in {runs[E]}, kept")
+def train_all(cfg: ModeConfig, runs_dir: Path, log=print, on_step=None) -> list[Path]:
+    """Train a model per |E| of cfg and training seed k < cfg.seeds into
+    runs_dir/<run_name(|E|, k)>, ``cfg.workers`` at a time (one process each). Models already
+    there with the same config are kept (a killed job resumes at model granularity; every
+    finished model is on disk). ``on_step``: see ``train_model`` (picklable: it goes to the
+    worker processes)."""
+    plan = {run_name(E, k): (dataclasses.replace(cfg, train_seed=k), E)
+            for E in cfg.env_counts for k in range(cfg.seeds)}
+    runs = {name: Path(runs_dir) / name for name in plan}
+    todo = [n for n, r in runs.items() if not _trained_with(r, plan[n][0])]
+    for name in [n for n in runs if n not in todo]:
+        log(f"{name}: already trained in {runs[name]}, kept")
     if todo:
-        log(f"training {', '.join(f'gsa-E{E}' for E in todo)} "
-            f"({min(cfg.workers, len(todo))} at a time)")
+        log(f"training {', '.join(todo)} ({min(cfg.workers, len(todo))} at a time)")
     # SIGTERM stops the job like Ctrl-C (the CLI exits 130); a model being trained is lost,
     # finished ones are on disk
     main = threading.current_thread() is threading.main_thread()   # signal needs main
     old = signal.signal(signal.SIGTERM, _terminate) if main else None
     try:
         if cfg.workers == 1 or len(todo) == 1:
-            for E in todo:
-                _train_and_save(cfg, E, runs[E])
+            for name in todo:
+                _train_and_save(*plan[name], runs[name], on_step)
         elif todo:
-            _train_in_processes(cfg, todo, runs)
+            _train_in_processes(plan, todo, runs, on_step)
     finally:
         if main:
             signal.signal(signal.SIGTERM, old)
@@ -340,26 +392,28 @@ def _terminate(signum, frame):
     raise KeyboardInterrupt("terminated")
 
 
-def _train_in_processes(cfg: ModeConfig, todo: list[int], runs: dict) -> None:
-    """One spawned process per model, ``cfg.workers`` at a time. On an interrupt, SIGTERM or a
-    failed model the others are terminated: what is on disk is finished models only."""
+def _train_in_processes(plan: dict, todo: list[str], runs: dict, on_step=None) -> None:
+    """One spawned process per model (plan: name -> (config, |E|)), ``workers`` at a time. On
+    an interrupt, SIGTERM or a failed model the others are terminated: what is on disk is
+    finished models only."""
     import multiprocessing as mp
 
     ctx, pending, running = mp.get_context("spawn"), list(todo), []
+    workers = plan[todo[0]][0].workers
     try:
         while pending or running:
-            while pending and len(running) < cfg.workers:
-                E = pending.pop(0)
-                proc = ctx.Process(target=_train_and_save, args=(cfg, E, runs[E]),
-                                   name=f"gsa-E{E}")
+            while pending and len(running) < workers:
+                name = pending.pop(0)
+                proc = ctx.Process(target=_train_and_save,
+                                   args=(*plan[name], runs[name], on_step), name=name)
                 proc.start()
-                running.append((E, proc))
+                running.append((name, proc))
             time.sleep(0.1)
-            for E, proc in list(running):
+            for name, proc in list(running):
                 if proc.exitcode is not None:
-                    running.remove((E, proc))
+                    running.remove((name, proc))
                     if proc.exitcode != 0:
-                        raise L2WorldError(f"training gsa-E{E} failed (exit code "
+                        raise L2WorldError(f"training {name} failed (exit code "
                                            f"{proc.exitcode}; its traceback is above)")
     finally:
         for _, proc in running:
@@ -466,9 +520,17 @@ def diagnose(curves: dict, n_boot: int, seed: int = 0) -> dict:
                 for k in REFERENCES if k in curves}
         out[split] = {"lambda": lam, "lambda_ci": [float(np.percentile(boots, 2.5)),
                                                    float(np.percentile(boots, 97.5))],
-                      "distance": dist, "closer_to": "EL" if dist["EL-bayes"] <
-                      dist["ER-bayes"] else "ER", "n_envs_eval": int(len(m))}
+                      "distance": dist, "verdict": verdict(dist), "n_envs_eval": int(len(m))}
     return out
+
+
+def verdict(distance: dict) -> str:
+    """"no ICL" where the model is closer to the context-free prior than to both ideal ends
+    (it ignores its context: lambda alone would call such a model EL on seen envs), else the
+    nearer end, "ER" (ER-bayes) or "EL" (EL-bayes). distance: RMS distances by reference."""
+    if distance["prior"] < min(distance["ER-bayes"], distance["EL-bayes"]):
+        return "no ICL"
+    return "EL" if distance["EL-bayes"] < distance["ER-bayes"] else "ER"
 
 
 def summarise(curves: dict) -> dict:
@@ -482,117 +544,18 @@ def summarise(curves: dict) -> dict:
     return out
 
 
-# ----------------------------------------------------------------------------- outputs
-
-
-def plot(all_curves: dict, edges: np.ndarray, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    x = np.sqrt(np.maximum(edges[:-1], 0.5) * np.maximum(edges[1:] - 1, 0.5))
-    names = list(all_curves)
-    fig, axes = plt.subplots(len(names), 2, figsize=(9, 3.2 * len(names)), squeeze=False)
-    styles = {"model": ("k", "-"), "prior": ("tab:gray", ":"),
-              "ER-argmax": ("tab:orange", ":"),
-              "ER-bayes": ("tab:red", "--"), "EL-counts": ("tab:cyan", ":"),
-              "EL-bayes": ("tab:blue", "--")}
-    for row, name in zip(axes, names):
-        summ = summarise(all_curves[name])
-        for ax, sp in zip(row, ("seen", "unseen")):
-            for k, (c, ls) in styles.items():
-                if sp not in summ.get(k, {}):
-                    continue
-                mu, ci = np.array(summ[k][sp]["mean"]), np.array(summ[k][sp]["ci"])
-                ax.plot(x, mu, color=c, ls=ls, label=name if k == "model" else k)
-                ax.fill_between(x, np.maximum(mu - ci, 1e-3), mu + ci, color=c, alpha=0.15)
-            ax.set(xscale="log", yscale="log", xlabel="context length t",
-                   ylabel="TV", title=f"{name}: {sp} envs")
-            ax.set_ylim(bottom=max(ax.get_ylim()[0], 3e-3))   # ideal ER on seen envs -> 0
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def plot_vs_envs(summary: dict, path: Path) -> Path | None:
-    """lambda (95% CI) and the last-bin TV of the model and the references against |E|, seen
-    and unseen; None if fewer than two models."""
-    models = sorted(summary["models"].values(), key=lambda d: d["family"]["n_envs"])
-    if len(models) < 2:
-        return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    E = np.array([d["family"]["n_envs"] for d in models])
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for sp, c in (("seen", "tab:green"), ("unseen", "tab:purple")):
-        lam = np.array([d["diagnosis"][sp]["lambda"] for d in models])
-        ci = np.array([d["diagnosis"][sp]["lambda_ci"] for d in models])
-        axes[0].errorbar(E, lam, yerr=[lam - ci[:, 0], ci[:, 1] - lam], color=c, marker="o",
-                         capsize=3, label=sp)
-    axes[0].set(xscale="log", ylim=(-0.05, 1.05), xlabel="|E| (training envs)",
-                ylabel="lambda (0 = ER, 1 = EL)", title="mode of the trained model")
-    axes[0].legend(fontsize=8)
-    styles = {"model": ("k", "-", "o"), "ER-bayes": ("tab:red", "--", "s"),
-              "EL-bayes": ("tab:blue", "--", "^"), "prior": ("tab:gray", ":", "x")}
-    for ax, sp in zip(axes[1:], ("seen", "unseen")):
-        for k, (c, ls, mk) in styles.items():
-            y = [d["curves"][k][sp]["mean"][-1] for d in models]
-            e = [d["curves"][k][sp]["ci"][-1] for d in models]
-            ax.errorbar(E, y, yerr=e, color=c, ls=ls, marker=mk, capsize=3,
-                        label="trained model" if k == "model" else k)
-        last = models[0]["bins"][-2:]
-        ax.set(xscale="log", xlabel="|E| (training envs)", ylabel=f"TV at t in [{last[0]}, "
-               f"{last[1]})", title=f"{sp} envs, end of context")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def report_md(summary: dict, command: str) -> str:
-    lines = ["# Which mode is the trained model in?", "",
-             f"Command: `{command}`", "",
-             "lambda: model_TV(t) ~ lambda EL-bayes + (1 - lambda) ER-bayes (linear least "
-             "squares over log bins of t; 95% bootstrap CI over envs). Distances: RMS over bins "
-             "of model minus ideal curve; prior = the context-free mean of the training envs. "
-             "lambda is only meaningful where the model curve lies near the ER/EL curves (small "
-             "d(ER-bayes) or d(EL-bayes)); a model near `prior` uses no context.", "",
-             "| model | envs | lambda | 95% CI | d(ER-argmax) | d(ER-bayes) | d(EL-counts) "
-             "| d(EL-bayes) | d(prior) | closer (ER/EL) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for name, d in summary["models"].items():
-        for sp, r in d["diagnosis"].items():
-            lo, hi = r["lambda_ci"]
-            dd = r["distance"]
-            lines.append(f"| {name} | {sp} ({r['n_envs_eval']}) | {r['lambda']:.2f} | "
-                         f"[{lo:.2f}, {hi:.2f}] | {dd['ER-argmax']:.3f} | {dd['ER-bayes']:.3f} "
-                         f"| {dd['EL-counts']:.3f} | {dd['EL-bayes']:.3f} "
-                         f"| {dd.get('prior', float('nan')):.3f} "
-                         f"| {r['closer_to']} |")
-    lines += ["", "Final training loss: " + ", ".join(
-        f"{n} {d['final_loss']:.4f}" for n, d in summary["models"].items()),
-        "", f"Seconds: {summary['seconds']:.1f}", "", "![TV vs t](mode.png)", ""]
-    if len(summary["models"]) > 1:
-        lines += ["![lambda and TV vs |E|](mode_vs_envs.png)", ""]
-    return "\n".join(lines)
-
-
 def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
-             command: str = "l2world theory mode") -> dict:
+             command: str = "l2world theory mode", on_step=None) -> dict:
     """Train cfg's models into out/runs (unless ``runs`` given), evaluate, diagnose, write
-    out/results/*.csv.gz, out/mode.json, out/mode.png and out/report.md."""
+    out/results/*.csv.gz, out/mode.json, out/mode.png, out/mode_vs_envs.png and
+    out/report.md (``theory.mode_report``). on_step: see ``train_model``."""
+    from l2world.theory import mode_report
+
     t0 = time.time()
     out = Path(out)
     cfg = cfg or ModeConfig()
     if not runs:
-        runs = train_all(cfg, out / "runs", log)
+        runs = train_all(cfg, out / "runs", log, on_step)
     loaded = [load_run(r) for r in runs]     # fail early on a bad run dir
     (out / "results").mkdir(parents=True, exist_ok=True)
     summary, all_curves = {"models": {}, "command": command}, {}
@@ -603,14 +566,13 @@ def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
         curves = evaluate_run(model, spec, rcfg, out / "results" / f"{name}.csv.gz", name)
         all_curves[name] = curves
         summary["models"][name] = {
+            "n_envs": spec.n_envs, "train_seed": rcfg.train_seed,
             "family": spec.to_dict(), "final_loss": float(np.mean(meta["losses"][-20:])),
             "bins": log_bins(rcfg.seq_len).tolist(),
             "diagnosis": diagnose(curves, cfg.bootstrap, rcfg.seed),
             "curves": summarise(curves)}
+    summary["by_envs"] = mode_report.over_seeds(summary)
     summary["seconds"] = time.time() - t0
-    edges = np.array(next(iter(summary["models"].values()))["bins"])
-    plot(all_curves, edges, out / "mode.png")
-    plot_vs_envs(summary, out / "mode_vs_envs.png")
+    mode_report.write(summary, all_curves, out)
     _atomic(out / "mode.json", lambda p: p.write_text(json.dumps(summary, indent=1)))
-    (out / "report.md").write_text(report_md(summary, command))
     return summary

@@ -13,12 +13,12 @@ def _mode(a: argparse.Namespace) -> None:
 
     from l2world.theory.mode import preset_config, run_mode
 
-    cfg = preset_config(a.preset, a.set)
+    cfg = preset_config(a.preset, a.set, **({} if a.seeds is None else {"seeds": a.seeds}))
     command = "l2world " + " ".join(shlex.quote(x) for x in sys.argv[1:]) if sys.argv[1:] \
         else f"l2world theory mode --out {a.out} --preset {a.preset}"
     s = run_mode(Path(a.out), cfg, [Path(r) for r in a.run or ()], command=command)
-    lams = "; ".join(f"{n} {sp} lambda={r['lambda']:.2f}" for n, d in s["models"].items()
-                     for sp, r in d["diagnosis"].items())
+    lams = "; ".join(f"|E|={e} {sp} lambda={r['lambda']:.2f} ({', '.join(r['verdicts'])})"
+                     for e, d in s["by_envs"].items() for sp, r in d.items())
     print(f"theory mode: {len(s['models'])} models in {s['seconds']:.1f} s; {lams}; "
           f"report: {Path(a.out) / 'report.md'}")
 
@@ -33,6 +33,9 @@ def add_mode_parser(theory_subparsers) -> argparse.ArgumentParser:
     p.add_argument("--preset", default="cpu", help=f"one of {', '.join(PRESETS)}")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override ModeConfig fields, e.g. steps=2000 env_counts=[4,64,1024]")
+    p.add_argument("--seeds", type=int, metavar="N",
+                   help="train N seeds per |E| (model init and batch order; the family and "
+                        "eval data stay), report the mean and a CI over seeds (= --set seeds=N)")
     p.add_argument("--run", nargs="+", metavar="RUN",
                    help="diagnose these existing run dirs instead of training")
     p.set_defaults(func=_mode)
