@@ -177,3 +177,19 @@ def test_outputs_do_not_depend_on_future_tokens(fn):
     b = fn(*later, initial_state=h0)[0]
     assert torch.equal(a[:, :t0], b[:, :t0])
     assert not torch.allclose(a[:, t0:], b[:, t0:])
+
+
+@pytest.mark.parametrize("where", [(0, 0, 0, 0), (1, 36, 1, 4)])
+def test_chunk_refuses_positive_gates(where):
+    """The chunk form clamps exp(b_t - b_j) to <= 1, exact only for g <= 0: one gate above 0,
+    at the first or at an inner token, is refused instead of giving a wrong output."""
+    q, k, v, s, g, h0 = make_inputs(2, 37, 2, 3, 4, 5)
+    g[where] = 0.25
+    with pytest.raises(ValueError, match=r"g <= 0.*max g = 0\.25"):
+        gsa_chunk(q, k, v, s, g, initial_state=h0)
+    # the literal recurrences stay right for g > 0 and agree with each other
+    torch.testing.assert_close(gsa_recurrent(q, k, v, s, g, initial_state=h0)[0],
+                               gsa_naive(q, k, v, s, g, initial_state=h0)[0])
+    g[where] = 0.0  # the boundary of the contract is accepted
+    torch.testing.assert_close(gsa_chunk(q, k, v, s, g, initial_state=h0)[0],
+                               gsa_naive(q, k, v, s, g, initial_state=h0)[0])

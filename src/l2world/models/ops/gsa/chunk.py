@@ -153,6 +153,25 @@ class _SlotRead(torch.autograd.Function):
         return d_qk.view_as(qk), d_ok.view_as(qv), d_b.view_as(b), d_s.view_as(s)
 
 
+def check_gates(g: torch.Tensor) -> None:
+    """ValueError unless every log forget gate g [B, T, H, M] is <= 0 (NaN is let through).
+
+    Always on, as it is cheap: one max over g, 0.12-0.14 ms for g [32, 200, 4, 64], under 0.1 %
+    of the 1.67 s training step of ``l2world bench gsa``'s default model (4 layers, one check
+    each) on this project's 2-core Xeon, torch 2.13.0+cpu, 1 thread; measured with
+    ``python -m timeit -s "import torch; from l2world.models.ops.gsa.chunk import check_gates;
+    torch.set_num_threads(1); g = -torch.rand(32, 200, 4, 64)" "check_gates(g)"``.
+    Skipped while torch.compile traces, where a data-dependent branch would break the graph.
+    """
+    if torch.compiler.is_compiling() or g.numel() == 0:
+        return
+    top = g.detach().amax()
+    if top > 0:
+        raise ValueError(f"g: gsa_chunk needs log forget gates g <= 0 (decay exp(g) <= 1); got "
+                         f"max g = {top.item():.4g}. gsa_naive and gsa_recurrent compute g > 0 "
+                         "literally")
+
+
 def gsa_chunk(
     q: torch.Tensor,
     k: torch.Tensor,
@@ -167,9 +186,11 @@ def gsa_chunk(
     """Same contract as ``gsa_naive``; any T >= 1 (padded internally to a multiple of C).
 
     Padding uses g = 0 (no decay) and s = k = v = 0 (no write), so it leaves outputs of real
-    tokens and the final state unchanged.
+    tokens and the final state unchanged. Refuses g > 0 (``check_gates``): the pair weights
+    below clamp exp(b_t - b_j) to <= 1, which is exact only for g <= 0.
     """
     B, T, H, K, V, M = check_inputs(q, k, v, s, g, initial_state)
+    check_gates(g)
     out_dtype, acc = q.dtype, accumulation_dtype(q.dtype)
     scale = K**-0.5 if scale is None else scale
     C = chunk_size

@@ -60,7 +60,9 @@ def gsa_naive(
                  qv_t = softmax(ok_t) over the M slots
         pass 2:  hv = hv * alpha_t[:, None] + s_t v_t^T    o_t = qv_t @ hv           [V]
 
-    Contract (not checked, it would need the data): g <= 0 and s in [0, 1]. scale defaults to
+    Contract: g <= 0 and s in [0, 1]. This literal recurrence (and ``gsa_recurrent``) stays
+    right for g > 0 and checks neither; ``gsa_chunk`` is exact only for g <= 0 and refuses
+    g > 0. scale defaults to
     K**-0.5; initial_state None means zeros. Returns o [B, T, H, V] in q's dtype and, if asked,
     the final (hk, hv) in the accumulation dtype.
     """
