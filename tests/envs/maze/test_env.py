@@ -37,8 +37,32 @@ def edge_pose(task, cell, direction, gap):
     return (x + dc * half, y + dr * half, math.atan2(dr, dc))
 
 
-def test_check_env_with_fallback_render():
+def test_check_env_with_topdown_render():
     check_env(Maze3DEnv(resolution=32, render_fn=render_topdown), skip_render_check=True)
+
+
+def test_check_env_with_the_first_person_renderer():
+    from l2world.envs.maze.render import render_frames
+
+    register_maze_envs()
+    env = gym.make(MAZE_ENV_ID, resolution=32, render_mode="rgb_array").unwrapped
+    assert env.render_fn is render_frames
+    check_env(env)  # with the render check, through the registered id (its spec)
+    obs, _ = env.reset(seed=3)
+    task, poses = env.task, np.array([env.pose])
+    np.testing.assert_array_equal(obs, render_frames(task, env.textures, poses, 32)[0])
+    assert not np.array_equal(obs, render_topdown(task, env.textures, poses, 32)[0])
+
+
+def test_missing_renderer_fails_loudly(monkeypatch):
+    """No silent top-down fallback when numba's renderer cannot be imported."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "l2world.envs.maze.render", None)
+    with pytest.raises(ImportError, match="first-person renderer.*render_fn=render_topdown"):
+        Maze3DEnv(resolution=32)
+    env = Maze3DEnv(resolution=32, render_fn=render_topdown)  # asked for explicitly
+    assert env.reset(seed=0)[0].shape == (32, 32, 3)
 
 
 def test_fallback_render_is_not_constant():

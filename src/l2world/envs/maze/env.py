@@ -1,9 +1,10 @@
 """`Maze3DEnv`: the paper's procedurally generated maze (Gymnasium API).
 
 The observation comes from a pluggable `render_fn(task, textures, poses [B, 3], resolution)
--> uint8 [B, H, W, 3]`. The first-person ray caster lives in `l2world.envs.maze.render`
-(`render_frames`, written separately); until that module exists the env falls back to
-`render_topdown`, an egocentric top-down map of the nearby cells.
+-> uint8 [B, H, W, 3]`. The default is the first-person numba ray caster
+(`l2world.envs.maze.render.render_frames`); when it cannot be imported the env raises instead
+of rendering something else. `render_topdown`, an egocentric top-down map of the nearby cells
+in plain numpy, is used only when passed as `render_fn`.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from l2world.envs.maze.textures import make_textures
 RenderFn = Callable[[MazeTask, np.ndarray, np.ndarray, int], np.ndarray]
 
 VIEW_CELLS = 2.5
-"""Half-width of the top-down fallback view, in cells."""
+"""Half-width of the `render_topdown` view, in cells."""
 
 
 def render_topdown(
@@ -60,11 +61,15 @@ def render_topdown(
 
 
 def default_render_fn() -> RenderFn:
-    """The first-person renderer if `l2world.envs.maze.render` exists, else `render_topdown`."""
+    """The first-person renderer `render_frames`; ImportError, naming the cause, when numba or
+    the kernels cannot be imported (pass `render_fn=render_topdown` to use the top-down map)."""
     try:
         from l2world.envs.maze.render import render_frames
-    except ImportError:
-        return render_topdown
+    except ImportError as e:
+        raise ImportError(
+            f"Maze3DEnv: the first-person renderer (numba) cannot be imported: {e}. Install numba "
+            "(a dependency of l2world), or pass render_fn=render_topdown for the top-down map"
+        ) from e
     return render_frames
 
 
@@ -103,7 +108,8 @@ class Maze3DEnv(gym.Env):
     - `task`: a `MazeTask` (or its dict); None samples a new task at every reset from the reset's
       RNG with `sampler`, so `reset(seed=s)` gives the same task and start for the same s.
     - `resolution`: image side, 32..512.
-    - `render_fn`: see the module docstring; None picks `default_render_fn()`.
+    - `render_fn`: see the module docstring; None picks `default_render_fn()`, the
+      first-person renderer (ImportError if numba is missing; no silent fallback).
     - `sampler`: `MazeSamplerConfig` used when `task` is None.
     - `dynamics`: `DynamicsConfig` (dt, sub-steps, agent radius).
     - `goal_reward`, `collision_penalty`: reward scales.
