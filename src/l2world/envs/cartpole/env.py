@@ -17,6 +17,8 @@ import numpy as np
 from gymnasium import logger, spaces
 from gymnasium.envs.classic_control import utils
 
+from l2world.envs.errors import EnvError
+
 PARAM_NAMES = ("gravity", "masscart", "masspole", "length")
 """Column order of every params array `[N, 4]` in l2world."""
 
@@ -27,7 +29,8 @@ THETA_THRESHOLD_RADIANS = 12 * 2 * math.pi / 360  # written as in Gymnasium for 
 
 
 def check_params(params: np.ndarray) -> None:
-    """Raise ValueError unless every param in `params [N, 4]` is finite and > 0."""
+    """EnvError (a ValueError) unless every param in `params [N, 4]` is finite and > 0; a
+    wrong shape is a plain ValueError (a bug of the caller, not a bad value)."""
     params = np.asarray(params)
     if params.ndim != 2 or params.shape[1] != len(PARAM_NAMES):
         raise ValueError(f"params must have shape [N, 4] {PARAM_NAMES}, got {params.shape}")
@@ -35,7 +38,7 @@ def check_params(params: np.ndarray) -> None:
     if bad.any():
         env, col = np.argwhere(bad)[0]
         where = f" (env {env})" if len(params) > 1 else ""
-        raise ValueError(
+        raise EnvError(
             f"{PARAM_NAMES[col]} must be finite and > 0, got {params[env, col]!r}{where}"
         )
 
@@ -191,7 +194,7 @@ class RandomCartPoleEnv(gym.Env[np.ndarray, int]):
     | `length`      | float | 0.5     | HALF the pole's length l, m         |
     | `render_mode` | None  | None    | rendering is not supported          |
 
-    All four params must be finite and > 0 (ValueError otherwise). `info` of `reset` and `step`
+    All four params must be finite and > 0 (EnvError otherwise). `info` of `reset` and `step`
     holds `params` (the `CartPoleParams`) and `env_id` (its stable integer id).
 
     ```python
@@ -212,7 +215,7 @@ class RandomCartPoleEnv(gym.Env[np.ndarray, int]):
         render_mode: str | None = None,
     ):
         if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r} is not supported; use None")
+            raise EnvError(f"render_mode {render_mode!r} is not supported; use None")
         self.render_mode = render_mode
         self.params = CartPoleParams(gravity, masscart, masspole, length)
         self.gravity, self.masscart, self.masspole, self.length = self.params.as_array().tolist()

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from l2world.envs.cartpole.env import PARAM_NAMES
+from l2world.envs.errors import EnvError
 
 # Rejection sampling draws blocks of this many candidates at least; it keeps the number of
 # rng calls small for scopes that reject little (scope2 rejects about 0.5 % of its box).
@@ -48,11 +49,11 @@ SCOPES: dict[str, Scope] = {
 
 
 def get_scope(name: str) -> Scope:
-    """The `Scope` called `name`; ValueError listing valid names otherwise."""
+    """The `Scope` called `name`; EnvError listing valid names otherwise."""
     try:
         return SCOPES[name]
     except KeyError:
-        raise ValueError(f"unknown scope {name!r}; valid scopes: {sorted(SCOPES)}") from None
+        raise EnvError(f"unknown scope {name!r}; valid scopes: {sorted(SCOPES)}") from None
 
 
 def _in_box(params: np.ndarray, scope: Scope) -> np.ndarray:
@@ -78,7 +79,7 @@ def sample_params(scope: str, n: int, rng: np.random.Generator) -> np.ndarray:
     """
     s = get_scope(scope)
     if n < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
+        raise EnvError(f"n must be >= 0, got {n}")
     if s.exclude is None:
         return rng.uniform(s.low, s.high, (n, len(PARAM_NAMES)))
     chosen: list[np.ndarray] = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from l2world.envs.cartpole.env import cartpole_step, cartpole_terminated, check_params
+from l2world.envs.errors import EnvError
 
 
 class VectorCartPole:
@@ -71,7 +72,7 @@ class VectorCartPole:
             raise RuntimeError("call reset or set_state before step")
         action = np.asarray(action)
         if action.shape != (self.num_envs,) or not ((action == 0) | (action == 1)).all():
-            raise ValueError(f"action must be [{self.num_envs}] with values in {{0, 1}}")
+            raise EnvError(f"action must be [{self.num_envs}] with values in {{0, 1}}")
         self.state = cartpole_step(self.state, action, self.params)
         reward = np.ones(self.num_envs, dtype=np.float32)
         return self.state.astype(np.float32), reward, cartpole_terminated(self.state)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from l2world.envs.errors import EnvError
+
 ACTIONS: tuple[tuple[float, float], ...] = (
     (0.0, 0.0),  # 0 stop
     (-0.05, 0.0), (0.05, 0.0),  # 1, 2 turn in place, slowest
@@ -38,7 +40,7 @@ class DynamicsConfig:
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and self.substeps >= 1 and self.radius > 0 and self.wheel_base > 0):
-            raise ValueError(f"dt, substeps, radius and wheel_base must be > 0, got {self}")
+            raise EnvError(f"dt, substeps, radius and wheel_base must be > 0, got {self}")
 
 
 def wheel_speeds(turn: float, speed: float, wheel_base: float) -> tuple[float, float]:

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from l2world.envs.errors import EnvError
 from l2world.envs.maze.dynamics import ACTIONS, DynamicsConfig, disc_hits_wall, step_pose
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, sample_task
 from l2world.envs.maze.textures import make_textures
@@ -133,9 +134,9 @@ class Maze3DEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         if not 32 <= int(resolution) <= 512:
-            raise ValueError(f"resolution: must lie in [32, 512], got {resolution}")
+            raise EnvError(f"resolution: must lie in [32, 512], got {resolution}")
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
+            raise EnvError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
         self.fixed_task = MazeTask.from_dict(task) if isinstance(task, dict) else task
         self.resolution = int(resolution)
         self.render_fn = render_fn or default_render_fn()
@@ -157,7 +158,7 @@ class Maze3DEnv(gym.Env):
         used = max(max(max(row) for row in task.wall_texture), task.ground_texture,
                    task.ceiling_texture)  # fmt: skip
         if used >= len(self.textures):
-            raise ValueError(f"task: texture index {used} >= {len(self.textures)} textures")
+            raise EnvError(f"task: texture index {used} >= {len(self.textures)} textures")
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -176,7 +177,7 @@ class Maze3DEnv(gym.Env):
         if len(pose) != 3 or disc_hits_wall(
             self._grid, task.cell_size, pose[0], pose[1], self.dynamics.radius
         ):
-            raise ValueError(f"pose: {pose} overlaps a wall or is not (x, y, heading)")
+            raise EnvError(f"pose: {pose} overlaps a wall or is not (x, y, heading)")
         self.pose = pose
         self.tour = [int(i) for i in self.np_random.permutation(len(task.objects))]
         self.target_index = 0
@@ -187,7 +188,7 @@ class Maze3DEnv(gym.Env):
         if self.task is None:
             raise RuntimeError("call reset() before step()")
         if isinstance(action, (bool, np.bool_)) or not self.action_space.contains(action):
-            raise ValueError(f"action: must be an int in [0, {len(ACTIONS)}), got {action!r}")
+            raise EnvError(f"action: must be an int in [0, {len(ACTIONS)}), got {action!r}")
         turn, speed = ACTIONS[int(action)]
         self.pose, impact = step_pose(
             self._grid, self.task.cell_size, self.pose, turn, speed, self.dynamics

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from l2world.envs.errors import EnvError
 from l2world.envs.maze.dynamics import ACTIONS, DynamicsConfig, step_pose
 from l2world.envs.maze.task import MazeTask
 
@@ -50,7 +51,7 @@ def distance_field(grid: np.ndarray, goal: Cell) -> np.ndarray:
     grid = np.asarray(grid)
     dist = np.full(grid.shape, np.inf)
     if grid[goal] != 0:
-        raise ValueError(f"goal: cell {goal} is a wall")
+        raise EnvError(f"goal: cell {goal} is a wall")
     dist[goal] = 0.0
     heap = [(0.0, goal)]
     while heap:
@@ -67,7 +68,7 @@ def distance_field(grid: np.ndarray, goal: Cell) -> np.ndarray:
 def path_from_field(grid: np.ndarray, dist: np.ndarray, start: Cell) -> list[Cell]:
     """Cells from `start` to the goal of `dist` (both included), descending the field."""
     if not np.isfinite(dist[start]):
-        raise ValueError(f"start: cell {start} cannot reach the goal")
+        raise EnvError(f"start: cell {start} cannot reach the goal")
     path = [start]
     while dist[path[-1]] > 0:
         cell = path[-1]
@@ -157,7 +158,7 @@ def behaviour_action(oracle_action: int, noise: float, rng: np.random.Generator)
     is the data generator's job, not this function's.
     """
     if not 0.0 <= noise <= 1.0:
-        raise ValueError(f"noise: must lie in [0, 1], got {noise}")
+        raise EnvError(f"noise: must lie in [0, 1], got {noise}")
     if rng.random() < noise:
         return int(rng.integers(len(ACTIONS)))
     return int(oracle_action)

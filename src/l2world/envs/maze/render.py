@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from l2world.envs.errors import EnvError
 from l2world.envs.maze.render_kernels import render_batch_kernel
 
 FOG_NEAR = 6.0  # m: no fog up to here
@@ -118,7 +119,7 @@ def render_batch(grids, wall_tex, ground, ceil, cell_size, ceil_h, cam_h, fov, o
 def render_frames(task, textures, poses, resolution: int) -> np.ndarray:
     """Views of one task from poses [B, 3] -> uint8 [B, resolution, resolution, 3]."""
     if not 32 <= int(resolution) <= 512:
-        raise ValueError(f"resolution must be in 32..512, got {resolution}")
+        raise EnvError(f"resolution must be in 32..512, got {resolution}")
     a = task_arrays(task)
     poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
     B = poses.shape[0]

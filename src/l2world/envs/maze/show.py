@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from l2world.envs.errors import EnvError
 from l2world.envs.maze.env import Maze3DEnv
 from l2world.envs.maze.oracle import OracleAgent
 from l2world.envs.maze.render import render_frames
@@ -83,9 +84,9 @@ def show_maze(
     and with `gif` also `out` with suffix .gif; returns the paths written."""
     out = Path(out)
     if out.suffix.lower() != ".png":
-        raise ValueError(f"out: must end in .png, got {str(out)!r}")
+        raise EnvError(f"out: must end in .png, got {str(out)!r}")
     if steps < 1 or frames < 1:
-        raise ValueError(f"steps and frames: must be >= 1, got {steps} and {frames}")
+        raise EnvError(f"steps and frames: must be >= 1, got {steps} and {frames}")
     R = int(resolution)
     env_textures = make_textures()  # the env's default textures
     task = sample_task(MazeSamplerConfig(), seed=seed)

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from l2world.envs.errors import EnvError
+
 PALETTE: tuple[tuple[int, int, int], ...] = (
     (230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48),
     (145, 30, 180), (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212),
@@ -85,71 +87,71 @@ class MazeTask:
         if self.task_id == "":
             object.__setattr__(self, "task_id", expected)
         elif self.task_id != expected:
-            raise ValueError(f"task_id: {self.task_id!r} does not match the fields ({expected!r})")
+            raise EnvError(f"task_id: {self.task_id!r} does not match the fields ({expected!r})")
 
     def _validate(self) -> None:
         grid = np.array(self.grid)
         n = len(self.grid)
         if n < 3 or any(len(row) != n for row in self.grid):
-            raise ValueError(f"grid: must be square [n][n] with n >= 3, got {n} rows")
+            raise EnvError(f"grid: must be square [n][n] with n >= 3, got {n} rows")
         if not np.isin(grid, (0, 1)).all():
-            raise ValueError("grid: cells must be 0 (free) or 1 (wall)")
+            raise EnvError("grid: cells must be 0 (free) or 1 (wall)")
         border = np.concatenate([grid[0], grid[-1], grid[:, 0], grid[:, -1]])
         if not (border == 1).all():
-            raise ValueError("grid: the border must be all walls")
+            raise EnvError("grid: the border must be all walls")
         free = free_cells(grid)
         if not free:
-            raise ValueError("grid: has no free cell")
+            raise EnvError("grid: has no free cell")
         tex = np.array(self.wall_texture)
         if tex.shape != grid.shape:
-            raise ValueError(f"wall_texture: shape {tex.shape} != grid shape {grid.shape}")
+            raise EnvError(f"wall_texture: shape {tex.shape} != grid shape {grid.shape}")
         if (tex[grid == 1] < 0).any() or (tex[grid == 0] != -1).any():
-            raise ValueError("wall_texture: must be >= 0 on wall cells and -1 on free cells")
+            raise EnvError("wall_texture: must be >= 0 on wall cells and -1 on free cells")
         for name in ("ground_texture", "ceiling_texture"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+                raise EnvError(f"{name}: must be >= 0, got {getattr(self, name)}")
         for name in ("cell_size", "ceiling_height", "camera_height"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be finite and > 0, got {value}")
+                raise EnvError(f"{name}: must be finite and > 0, got {value}")
         if self.camera_height >= self.ceiling_height:
-            raise ValueError(
+            raise EnvError(
                 f"camera_height: {self.camera_height} must be below "
                 f"ceiling_height {self.ceiling_height}"
             )
         if not 0 < self.fov < math.pi:
-            raise ValueError(f"fov: must be in (0, pi), got {self.fov}")
+            raise EnvError(f"fov: must be in (0, pi), got {self.fov}")
         self._validate_objects(grid, free)
         self._validate_start(grid)
 
     def _validate_objects(self, grid: np.ndarray, free: list[tuple[int, int]]) -> None:
         if len(self.objects) > len(free):
             k = len(self.objects)
-            raise ValueError(f"objects: {k} objects but only {len(free)} free cells")
+            raise EnvError(f"objects: {k} objects but only {len(free)} free cells")
         if any(len(o) != 5 for o in self.objects):
-            raise ValueError("objects: each must be (row, col, r, g, b)")
+            raise EnvError("objects: each must be (row, col, r, g, b)")
         n = grid.shape[0]
         for r, c, *rgb in self.objects:
             if not (0 <= r < n and 0 <= c < n) or grid[r, c] != 0:
-                raise ValueError(f"objects: ({r}, {c}) is not a free cell")
+                raise EnvError(f"objects: ({r}, {c}) is not a free cell")
             if not all(0 <= v <= 255 for v in rgb):
-                raise ValueError(f"objects: colour {tuple(rgb)} outside 0..255")
+                raise EnvError(f"objects: colour {tuple(rgb)} outside 0..255")
         if len({o[:2] for o in self.objects}) != len(self.objects):
-            raise ValueError("objects: two objects share a cell")
+            raise EnvError("objects: two objects share a cell")
         if len({o[2:] for o in self.objects}) != len(self.objects):
-            raise ValueError("objects: two objects share a colour")
+            raise EnvError("objects: two objects share a colour")
 
     def _validate_start(self, grid: np.ndarray) -> None:
         if len(self.start) != 3 or not all(math.isfinite(v) for v in self.start):
-            raise ValueError(f"start: must be 3 finite floats (x, y, heading), got {self.start}")
+            raise EnvError(f"start: must be 3 finite floats (x, y, heading), got {self.start}")
         cell = self.cell_of(self.start[0], self.start[1])
         n = grid.shape[0]
         if not (0 <= cell[0] < n and 0 <= cell[1] < n) or grid[cell] != 0:
-            raise ValueError(f"start: cell {cell} is not a free cell")
+            raise EnvError(f"start: cell {cell} is not a free cell")
         if cell in {o[:2] for o in self.objects}:
-            raise ValueError(f"start: cell {cell} holds an object")
+            raise EnvError(f"start: cell {cell} holds an object")
         if not reachable(grid, cell).sum() == len(free_cells(grid)):
-            raise ValueError("grid: not every free cell is reachable from the start")
+            raise EnvError("grid: not every free cell is reachable from the start")
 
     def _compute_id(self) -> str:
         payload = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "task_id"}
@@ -184,7 +186,7 @@ class MazeTask:
         valid = {f.name for f in fields(cls)}
         unknown = set(data) - valid
         if unknown:
-            raise ValueError(f"unknown MazeTask keys {sorted(unknown)}; valid: {sorted(valid)}")
+            raise EnvError(f"unknown MazeTask keys {sorted(unknown)}; valid: {sorted(valid)}")
         return cls(**data)
 
     @classmethod
@@ -213,24 +215,24 @@ class MazeSamplerConfig:
 
     def __post_init__(self) -> None:
         if self.n < 5 or self.n % 2 == 0:
-            raise ValueError(f"n: must be odd and >= 5, got {self.n}")
+            raise EnvError(f"n: must be odd and >= 5, got {self.n}")
         for name in ("cell_size", "ceiling_height", "camera_height", "fov", "wall_density",
                      "n_objects", "n_rooms", "room_size"):  # fmt: skip
             lo, hi = getattr(self, name)
             if not lo <= hi:
-                raise ValueError(f"{name}: need lo <= hi, got ({lo}, {hi})")
+                raise EnvError(f"{name}: need lo <= hi, got ({lo}, {hi})")
         if self.cell_size[0] <= 0 or self.ceiling_height[0] <= 0 or self.camera_height[0] <= 0:
-            raise ValueError("cell_size/ceiling_height/camera_height: must be > 0")
+            raise EnvError("cell_size/ceiling_height/camera_height: must be > 0")
         if not (0 < self.fov[0] and self.fov[1] < math.pi):
-            raise ValueError(f"fov: must lie in (0, pi), got {self.fov}")
+            raise EnvError(f"fov: must lie in (0, pi), got {self.fov}")
         if not (0 <= self.wall_density[0] and self.wall_density[1] < 1):
-            raise ValueError(f"wall_density: must lie in [0, 1), got {self.wall_density}")
+            raise EnvError(f"wall_density: must lie in [0, 1), got {self.wall_density}")
         if not (0 <= self.n_objects[0] and self.n_objects[1] <= len(PALETTE)):
-            raise ValueError(f"n_objects: must lie in [0, {len(PALETTE)}], got {self.n_objects}")
+            raise EnvError(f"n_objects: must lie in [0, {len(PALETTE)}], got {self.n_objects}")
         if self.room_size[0] < 1 or self.room_size[1] > self.n - 2:
-            raise ValueError(f"room_size: must lie in [1, n - 2], got {self.room_size}")
+            raise EnvError(f"room_size: must lie in [1, n - 2], got {self.room_size}")
         if self.n_textures < 3:
-            raise ValueError(f"n_textures: must be >= 3, got {self.n_textures}")
+            raise EnvError(f"n_textures: must be >= 3, got {self.n_textures}")
 
 
 def _carve(cfg: MazeSamplerConfig, rng: np.random.Generator, density: float) -> np.ndarray:

@@ -12,6 +12,8 @@ import functools
 
 import numpy as np
 
+from l2world.envs.errors import EnvError
+
 MIN_DISTANCE = 12.0
 """Least mean absolute difference (uint8 units) between any two textures of one set."""
 
@@ -129,7 +131,7 @@ def make_textures(n: int = 96, size: int = 64, seed: int = 0) -> np.ndarray:
     A candidate within `MIN_DISTANCE` of an earlier texture is redrawn, so all are distinct.
     """
     if n < 1 or size < 8:
-        raise ValueError(f"need n >= 1 and size >= 8, got n={n}, size={size}")
+        raise EnvError(f"need n >= 1 and size >= 8, got n={n}, size={size}")
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float64)
     out = np.empty((n, size, size, 3), dtype=np.uint8)

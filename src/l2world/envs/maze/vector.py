@@ -22,6 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from l2world.envs.errors import EnvError
 from l2world.envs.maze.dynamics import (
     ACTIONS,
     DynamicsConfig,
@@ -53,9 +54,9 @@ class MazeBatch:
         collision_penalty: float = 0.1,
     ) -> None:
         if not tasks:
-            raise ValueError("tasks: need at least one MazeTask")
+            raise EnvError("tasks: need at least one MazeTask")
         if not 32 <= int(resolution) <= 512:
-            raise ValueError(f"resolution: must lie in [32, 512], got {resolution}")
+            raise EnvError(f"resolution: must lie in [32, 512], got {resolution}")
         self.tasks = list(tasks)
         self.B = len(self.tasks)
         self.resolution = int(resolution)
@@ -68,7 +69,7 @@ class MazeBatch:
         for t in self.tasks:
             used = max(max(max(r) for r in t.wall_texture), t.ground_texture, t.ceiling_texture)
             if used >= len(textures):
-                raise ValueError(f"task {t.task_id}: texture index {used} >= {len(textures)}")
+                raise EnvError(f"task {t.task_id}: texture index {used} >= {len(textures)}")
         self._grids = [t.grid_array() for t in self.tasks]
         self._arrays = stack_task_arrays(self.tasks)
         # object cells [B][k] as tuples, for the goal test
@@ -81,7 +82,7 @@ class MazeBatch:
     def _rngs(self, rng: Rng | None, seeds: Sequence[int] | None) -> list[np.random.Generator]:
         if seeds is not None:
             if len(seeds) != self.B:
-                raise ValueError(f"seeds: need {self.B}, got {len(seeds)}")
+                raise EnvError(f"seeds: need {self.B}, got {len(seeds)}")
             # the same generator Maze3DEnv.reset(seed=s) builds (PCG64 over SeedSequence(s))
             return [np.random.default_rng(int(s)) for s in seeds]
         if rng is None:
@@ -89,7 +90,7 @@ class MazeBatch:
         if isinstance(rng, np.random.Generator):
             return [rng] * self.B
         if len(rng) != self.B:
-            raise ValueError(f"rng: need one Generator or {self.B}, got {len(rng)}")
+            raise EnvError(f"rng: need one Generator or {self.B}, got {len(rng)}")
         return list(rng)
 
     def reset(
@@ -104,10 +105,10 @@ class MazeBatch:
         rngs = self._rngs(rng, seeds)
         poses = np.array([t.start for t in self.tasks] if poses is None else poses, np.float64)
         if poses.shape != (self.B, 3):
-            raise ValueError(f"poses: must be [{self.B}, 3], got {poses.shape}")
+            raise EnvError(f"poses: must be [{self.B}, 3], got {poses.shape}")
         for b, (task, p) in enumerate(zip(self.tasks, poses)):
             if disc_hits_wall(self._grids[b], task.cell_size, p[0], p[1], self.dynamics.radius):
-                raise ValueError(f"poses[{b}]: {tuple(p)} overlaps a wall")
+                raise EnvError(f"poses[{b}]: {tuple(p)} overlaps a wall")
         self.poses = poses
         self._ready = True
         self.new_tour(np.ones(self.B, bool), rngs)
@@ -144,7 +145,7 @@ class MazeBatch:
         actions = np.asarray(actions)
         if actions.shape != (self.B,) or actions.dtype.kind not in "iu" or (
                 (actions < 0) | (actions >= len(ACTIONS))).any():
-            raise ValueError(f"actions: must be {self.B} ints in [0, {len(ACTIONS)}), "
+            raise EnvError(f"actions: must be {self.B} ints in [0, {len(ACTIONS)}), "
                              f"got {actions!r}")
         impact = np.zeros(self.B)
         for b, task in enumerate(self.tasks):
