@@ -197,13 +197,36 @@ def test_bad_input():
         render_frames(task, random_textures()[..., :2], pose, 32)
 
 
-def test_bench_smoke():
+def test_bench_renders_whole_batches_from_free_cells_and_restores_threads(monkeypatch):
+    """What `l2world bench maze` times (speed itself is the bench's output, not a test): whole
+    calls of `batch` frames, every pose at a free-cell centre, numba's thread count restored."""
     import json
 
-    from l2world.bench.maze_render import bench_maze_render
+    import numba
 
-    out = bench_maze_render(resolutions=(32,), frames=8, batch=4, grid_size=9)
-    assert out["resolutions"]["32"]["frames_per_s"] > 0
+    from l2world.bench import maze_render
+
+    monkeypatch.setattr(maze_render.importlib.util, "find_spec", lambda name: None)
+    seen = []
+    real = maze_render.render_batch
+
+    def spy(grids, *args, out=None):
+        poses, res = args[10], args[11]
+        seen.append((len(grids), res, numba.get_num_threads()))
+        cell = args[3]
+        col, row = (poses[:, :2] / cell[:, None]).T.astype(int)
+        assert (grids[np.arange(len(grids)), row, col] == 0).all()
+        return real(grids, *args, out=out)
+
+    monkeypatch.setattr(maze_render, "render_batch", spy)
+    threads = numba.get_num_threads()
+    out = maze_render.bench_maze_render(resolutions=(40, 32), frames=10, batch=4, grid_size=9)
+    assert out["frames"] == 8 and out["batch"] == 4 and out["xenoverse"] is None
+    assert list(out["resolutions"]) == ["40", "32"]
+    assert seen == [(4, 40, 1)] * 3 + [(4, 32, 1)] * 3  # one warm-up + 2 timed calls each
+    assert numba.get_num_threads() == threads
+    for r in out["resolutions"].values():
+        assert r["ms_per_frame"] * r["frames_per_s"] == pytest.approx(1e3)
     json.dumps(out)
 
 

@@ -1,6 +1,5 @@
-import time
-
 import numpy as np
+import pytest
 
 from l2world.envs.maze.textures import MIN_DISTANCE, make_textures
 
@@ -28,8 +27,13 @@ def test_pairwise_distinct_and_not_flat():
     assert (tex.std(axis=(1, 2)).max(axis=1) > 5).all()  # every texture has a pattern
 
 
-def test_fast():
+def test_built_once_per_arguments():
+    """Envs share one read-only texture set per (n, size, seed) instead of rebuilding it (a
+    behaviour; how long a build takes is not asserted, speed belongs in benchmarks)."""
     make_textures.cache_clear()
-    t = time.perf_counter()
-    make_textures(n=96, size=64, seed=3)
-    assert time.perf_counter() - t < 2.0
+    a = make_textures(n=8, size=16, seed=3)
+    assert make_textures(n=8, size=16, seed=3) is a
+    assert make_textures.cache_info().misses == 1 and make_textures.cache_info().hits == 1
+    assert make_textures(n=8, size=16, seed=4) is not a
+    with pytest.raises(ValueError, match="read-only"):
+        a[0, 0, 0, 0] = 0  # shared, so no env may change another's textures
