@@ -251,6 +251,7 @@ def test_few_env_model_recognises_and_many_env_model_learns_in_context(tmp_path)
     assert late["model"] < late["prior"] - 0.08, late
 
 
+@pytest.mark.slow
 def test_terminated_parallel_run_keeps_finished_models_and_resumes(tmp_path):
     """SIGTERM while worker processes train, sent at a known step: the third model's worker
     signals the parent at its step 2 and then waits, so it can never finish, and it only
@@ -269,6 +270,7 @@ def test_terminated_parallel_run_keeps_finished_models_and_resumes(tmp_path):
     assert (tmp_path / "runs/gsa-E5/model.pt").is_file() and (tmp_path / "report.md").is_file()
 
 
+@pytest.mark.slow
 def test_terminated_single_process_run_exits_130(tmp_path, monkeypatch, capsys):
     """One model, trained in the CLI's own process: SIGTERM at its step 3 ends the command
     with exit 130 and leaves no half-written run dir."""

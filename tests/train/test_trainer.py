@@ -34,6 +34,7 @@ def test_train_writes_run_and_loss_falls(data, tmp_path):
     assert (run / "train_envs.json").exists() and list((run / "tb").iterdir())
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_to_the_same_weights(data, tmp_path):
     """SIGINT mid-run checkpoints and exits; the same command resumes; the result equals an
     uninterrupted run bit for bit (model, optimizer, schedule, data order, RNG)."""
