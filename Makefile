@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean-venv
+.PHONY: demo test test-fast install clean-venv
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -19,6 +19,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(TEST_ARGS)
+
+# The inner loop: everything but the tests marked slow (long end-to-end runs); CI runs `test`.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" $(TEST_ARGS)
 
 clean-venv:
 	rm -rf $(VENV)
