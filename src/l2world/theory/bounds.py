@@ -123,16 +123,21 @@ def mean_tv_matrix(models: np.ndarray, targets: np.ndarray) -> np.ndarray:
 
 
 def best_match(models: np.ndarray, targets: np.ndarray) -> dict[str, np.ndarray]:
-    """Per target e0 [U, S, A, S']: BME and its env, and the env the argmax recogniser
-    converges to as T grows (argmin_e E_q KL(p_e0 || p_hat_e)) with its TV to p_e0."""
+    """Per target e0 [U, S, A, S'], the three "closest" training envs of the proof [U] each:
+    ``bme_env`` = argmin_e TV(p_hat_e, p_e0) (its TV is the BME); ``rkl_env`` = the paper's
+    e0_hat = argmin_e Delta(e, e0), Delta = E_q KL(p_hat_e || p_e0) (a reverse KL); and
+    ``kl_env`` = e* = argmin_e E_q KL(p_e0 || p_hat_e) (a forward KL), the env argmax
+    likelihood converges to as T grows, with its TV to p_e0 (``tv_kl_env``)."""
     tv = mean_tv_matrix(models, targets)
     logm = np.log(models).reshape(len(models), -1)
     flat = targets.reshape(len(targets), -1)
+    mflat = models.reshape(len(models), -1)
     kl = (flat * np.log(flat)).sum(-1)[:, None] - flat @ logm.T     # [U, E], times |S||A|
+    rkl = (mflat * logm).sum(-1)[None, :] - np.log(flat) @ mflat.T  # [U, E], times |S||A|
     kl_env = kl.argmin(-1)
     rows = np.arange(len(targets))
     return {"bme": tv.min(-1), "bme_env": tv.argmin(-1), "kl_env": kl_env,
-            "tv_kl_env": tv[rows, kl_env]}
+            "rkl_env": rkl.argmin(-1), "tv_kl_env": tv[rows, kl_env]}
 
 
 def er_bound(t, n_envs: int, alpha: float, max_tv: float, bme) -> np.ndarray:
