@@ -10,11 +10,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from l2world.config import build
 from l2world.data.generate import generate_cartpole
 from l2world.eval.evaluate import evaluate
 from l2world.report.report import report
-from l2world.train.config import PRESETS, TrainConfig
+from l2world.train.config import build_run_config
 from l2world.train.trainer import train
 
 TRAIN_SETS = ("1-env", "4-envs", "8k-envs-scope12")
@@ -26,7 +25,8 @@ def demo(out: str | Path = "demo-out", scale: float = 1 / 16, eval_scale: float 
          progress: bool = True) -> Path:
     out = Path(out)
     t0 = time.perf_counter()
-    cfg = build(TrainConfig, PRESETS, presets, overrides)
+    # one seed fixes every stage: data, model initialisation, batch order and windows
+    cfg = build_run_config("l2world-raw", presets, [f"optim.seed={seed}", *overrides])
     data = {}
     for name in TRAIN_SETS:
         data[name] = generate_cartpole(name, out / "data" / name, scale, seed, workers,

@@ -6,7 +6,8 @@ from helpers import tiny_config, tiny_dataset
 from l2world.data.format import ShardedDataset
 from l2world.eval.aggregate import error_vs_context, log_bins, mean_ci
 from l2world.eval.bme import best_matching_error
-from l2world.eval.evaluate import evaluate, load_run, one_step_errors
+from l2world.eval.evaluate import evaluate, stream_errors
+from l2world.train.run import load_run
 from l2world.eval.results import read_results
 from l2world.report.report import report
 from l2world.train.trainer import train
@@ -53,7 +54,9 @@ def test_recurrent_errors_equal_chunk_forward(setup):
     w = [ds.window(i) for i in range(3)]
     obs, act, rst, term = (np.stack([x[k] for x in w]) for k in
                            ("obs", "action", "reset", "terminated"))
-    err = one_step_errors(model, obs, act, rst, term)
+    x = {k: torch.from_numpy(v) for k, v in
+         (("obs", obs), ("action", act), ("reset", rst), ("terminated", term))}
+    err = stream_errors(model, x)["mse"]
     with torch.no_grad():
         pred, _ = model(*map(torch.from_numpy, (obs, act, rst)))
     ref = ((pred[:, :-1] - model.normalise(torch.from_numpy(obs[:, 1:]))) ** 2).mean(-1).numpy()
@@ -65,7 +68,7 @@ def test_recurrent_errors_equal_chunk_forward(setup):
 def test_bme_picks_the_true_env():
     rng = np.random.default_rng(0)
     from l2world.data.cartpole import rollout
-    from l2world.envs.scopes import sample_params
+    from l2world.envs.cartpole.scopes import sample_params
     params = sample_params("scope12", 5, rng)
     data = rollout(params, np.full(5, 0.5), rng, traj_len=60)
     envs, bme, best = best_matching_error(data["obs"], data["action"], data["terminated"],
@@ -99,7 +102,7 @@ def test_report_from_results_only(setup):
 def test_bme_screening_finds_the_exhaustive_minimum():
     rng = np.random.default_rng(1)
     from l2world.data.cartpole import rollout
-    from l2world.envs.scopes import sample_params
+    from l2world.envs.cartpole.scopes import sample_params
     evals = sample_params("scope2", 6, rng)
     data = rollout(evals, np.full(6, 0.5), rng, traj_len=100)
     train_params = sample_params("scope12", 300, rng)

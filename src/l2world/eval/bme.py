@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from l2world.envs.cartpole import cartpole_step
-from l2world.models.world_model import OBS_SCALE
+from l2world.data.spec import CARTPOLE_OBS_SCALE as OBS_SCALE
 
 
 def transitions(obs, action, terminated, max_n: int | None = None):

@@ -9,6 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
+from l2world.errors import L2WorldError
+
+class ResultsError(L2WorldError):
+    """A results path that is missing, partial or not an l2world results file."""
+
+
 COLUMNS = ("model", "train_set", "dataset", "env_id", "seen", "trajectory", "t", "metric", "value")
 
 
@@ -33,7 +39,7 @@ def read_results(paths) -> dict[str, np.ndarray]:
         with gzip.open(path, "rt") as f:
             header = f.readline().strip().split(",")
             if tuple(header) != COLUMNS:
-                raise ValueError(f"{path}: not an l2world results file (header {header})")
+                raise ResultsError(f"{path}: not an l2world results file (header {header})")
             data = np.genfromtxt(io.StringIO(f.read()), delimiter=",", dtype=None,
                                  encoding="utf-8", names=COLUMNS)
         data = np.atleast_1d(data)
@@ -51,10 +57,16 @@ def result_files(paths) -> list[Path]:
     for p in map(Path, paths):
         if p.is_dir():
             files.extend(sorted(p.glob("*.csv.gz")))
+            for part in sorted(p.glob("*.csv.gz.tmp*")):
+                print(f"note: ignoring {part}: a partial results file of an evaluation that was "
+                      "killed or is still running")
+        elif ".csv.gz.tmp" in p.name:
+            raise ResultsError(f"{p}: a partial results file (its evaluation did not finish); "
+                               "rerun the evaluation")
         elif p.exists():
             files.append(p)
         else:
-            raise FileNotFoundError(f"{p}: no such results file or directory")
+            raise ResultsError(f"{p}: no such results file or directory")
     if not files:
-        raise FileNotFoundError(f"no results files (*.csv.gz) in {', '.join(map(str, paths))}")
+        raise ResultsError(f"no results files (*.csv.gz) in {', '.join(map(str, paths))}")
     return files

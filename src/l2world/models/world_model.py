@@ -9,42 +9,47 @@ prediction out at the action token); here: summed into one token, because it hal
 sequence length and the prediction still sees exactly (o_<=t, a_<=t). ``reset_t`` marks the
 first observation of an episode inside a trajectory (the context spans episodes).
 
-Units: observations are normalised per dimension, z = (o - OBS_MEAN) / OBS_SCALE (fixed
-constants, the same for every dataset and model, so errors are comparable), and the decoder
-predicts the change: z_hat_{t+1} = z_t + g_O(g_S(h_t)).
+Units: observations are normalised per dimension, z = (o - mean) / scale, with the constants
+of the dataset's spec (``data.spec``: fixed per family, so errors are comparable across
+datasets and models), and the decoder predicts the change: z_hat_{t+1} = z_t + g_O(g_S(h_t)).
 paper: a linear decoder predicts o_{t+1}; here: it predicts o_{t+1} - o_t, because a cart-pole
 state moves little in tau = 0.02 s and the absolute target wastes the decoder's precision.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 
+from l2world.data.spec import DataSpec
+from l2world.models.base import ModelError, WorldModel, register
 from l2world.models.sequence import SequenceConfig, SequenceModel
 
-# Per-dimension scale of (x, x_dot, theta, theta_dot): the standard deviation of each dimension
-# under the noisy expert on 8k-envs-scope12 (0.27, 0.40, 0.055, 0.45; command in
-# docs/metrics.md), rounded and then fixed so that errors never depend on a dataset.
-OBS_MEAN = (0.0, 0.0, 0.0, 0.0)
-OBS_SCALE = (0.3, 0.4, 0.05, 0.4)
+
+def _positive(cfg, *names):
+    for name in names:
+        if getattr(cfg, name) < 1:
+            raise ModelError(f"model.{name} must be >= 1, got {getattr(cfg, name)}")
 
 
 @dataclass(frozen=True)
 class WorldModelConfig:
-    obs_dim: int = 4  # raw observation size
-    n_actions: int = 2  # discrete actions
     d_model: int = 128  # D, hidden size of every module
     n_layers: int = 4  # L, sequence-model blocks
     n_heads: int = 4  # d, GSA heads
     n_slots: int = 64  # l_M, GSA memory slots per head
-    chunk_size: int = 16  # GSA chunk length of the training form
 
-    def sequence_config(self) -> SequenceConfig:
+    def __post_init__(self):
+        _positive(self, "d_model", "n_layers", "n_heads", "n_slots")
+        if self.d_model % self.n_heads:
+            raise ModelError(f"model.d_model={self.d_model} must be divisible by "
+                             f"model.n_heads={self.n_heads}")
+
+    def sequence_config(self, chunk_size: int = 16) -> SequenceConfig:
         return SequenceConfig(d_model=self.d_model, n_layers=self.n_layers, n_heads=self.n_heads,
-                              n_slots=self.n_slots, chunk_size=self.chunk_size)
+                              n_slots=self.n_slots, chunk_size=chunk_size)
 
 
 class LatentDecoder(nn.Module):
@@ -59,24 +64,53 @@ class LatentDecoder(nn.Module):
         return h + self.mlp(self.norm(h))
 
 
-class RawWorldModel(nn.Module):
-    def __init__(self, cfg: WorldModelConfig):
-        super().__init__()
-        self.cfg = cfg
-        d = cfg.d_model
-        self.obs_enc = nn.Linear(cfg.obs_dim, d)  # f_O
-        self.act_enc = nn.Embedding(cfg.n_actions, d)  # f_A: a 1-layer MLP on one-hot actions
+@register("l2world-raw")
+class RawWorldModel(WorldModel):
+    """L2World on raw state vectors: one token per step, trained end to end."""
+
+    Config = WorldModelConfig
+
+    def __init__(self, cfg: WorldModelConfig, spec: DataSpec, chunk_size: int = 16):
+        super().__init__(cfg, spec)
+        d, obs_dim = cfg.d_model, spec.obs_shape[0]
+        self.obs_enc = nn.Linear(obs_dim, d)  # f_O
+        self.act_enc = nn.Embedding(spec.n_actions, d)  # f_A: a 1-layer MLP on one-hot actions
         self.reset_enc = nn.Embedding(2, d)
-        self.seq = SequenceModel(cfg.sequence_config())  # f_theta
+        self.seq = SequenceModel(cfg.sequence_config(chunk_size))  # f_theta
         self.latent_dec = LatentDecoder(d)  # g_S
-        self.obs_dec = nn.Linear(d, cfg.obs_dim)  # g_O
+        self.obs_dec = nn.Linear(d, obs_dim)  # g_O
         nn.init.zeros_(self.obs_dec.weight)
         nn.init.zeros_(self.obs_dec.bias)
-        self.register_buffer("obs_mean", torch.tensor(OBS_MEAN[: cfg.obs_dim]), persistent=False)
-        self.register_buffer("obs_scale", torch.tensor(OBS_SCALE[: cfg.obs_dim]), persistent=False)
+        mean = spec.obs_mean or (0.0,) * obs_dim
+        scale = spec.obs_scale or (1.0,) * obs_dim
+        self.register_buffer("obs_mean", torch.tensor(mean), persistent=False)
+        self.register_buffer("obs_scale", torch.tensor(scale), persistent=False)
+
+    @classmethod
+    def check_spec(cls, spec: DataSpec, use: str) -> None:
+        if spec.obs_kind != "raw" or len(spec.obs_shape) != 1:
+            raise ModelError(f"l2world-raw needs raw vector observations, the data holds "
+                             f"{spec.obs_kind} {list(spec.obs_shape)}")
+
+    @property
+    def train_keys(self) -> tuple[str, ...]:
+        return self.spec.step_keys
+
+    def eval_keys(self, spec: DataSpec) -> tuple[str, ...]:
+        self.check_spec(spec, "eval")
+        if spec.obs_shape != self.spec.obs_shape or spec.n_actions > self.spec.n_actions:
+            raise ModelError(f"evaluation data {list(spec.obs_shape)} obs / {spec.n_actions} "
+                             f"actions do not fit a model of {list(self.spec.obs_shape)} / "
+                             f"{self.spec.n_actions}")
+        return spec.step_keys
 
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.obs_mean) / self.obs_scale
+
+    def _inputs(self, x: dict):
+        s = self.spec
+        reset = x[s.reset_key] if s.reset_key else torch.zeros_like(x[s.action_key])
+        return x[s.obs_key], x[s.action_key], reset
 
     def _tokens(self, z, action, reset):
         return self.obs_enc(z) + self.act_enc(action.long()) + self.reset_enc(reset.long())
@@ -89,18 +123,38 @@ class RawWorldModel(nn.Module):
         h, state = self.seq(self._tokens(z, action, reset), state, mode=mode)
         return z + self.obs_dec(self.latent_dec(h)), state
 
+    def loss(self, batch: dict, state):
+        """Normalised MSE of o_{t+1}, averaged over the segment's B x L positions with invalid
+        targets counted as 0: a step whose action ended the episode has no successor in the
+        data (the next row is a fresh reset). Dividing by B x L, not by the valid count, makes
+        the loss of a batch the mean of the losses of its parts (segments, ranks)."""
+        obs, action, reset = self._inputs(batch)
+        pred, state = self(obs[:, :-1], action[:, :-1], reset[:, :-1], state)
+        target = self.normalise(obs[:, 1:])
+        valid = self._valid(batch, slice(0, -1), pred.shape[:2])
+        err = ((pred - target) ** 2).mean(-1)
+        loss = (err * valid).sum() / valid.numel()
+        return loss, {}, state
+
+    def _valid(self, x: dict, t, shape) -> torch.Tensor:
+        key = self.spec.terminated_key
+        if key is None:
+            return torch.ones(shape, dtype=torch.float32, device=self.obs_mean.device)
+        return (~x[key][:, t].bool()).float()
+
     @torch.no_grad()
-    def step(self, obs, action, reset, state=None):
-        """Recurrent form, constant memory: obs [B, O], action [B], reset [B] -> (z_hat [B, O], state)."""
+    def step(self, x: dict, state=None):
+        """Recurrent form, constant memory: x_t {obs [B, O], action [B], reset [B]} ->
+        (z_hat of o_{t+1} [B, O] normalised, state)."""
+        obs, action, reset = self._inputs(x)
         z = self.normalise(obs)
         h, state = self.seq.step(self._tokens(z, action, reset), state)
         return z + self.obs_dec(self.latent_dec(h)), state
 
-    def config_dict(self) -> dict:
-        return asdict(self.cfg)
-
-
-def next_step_targets(model: RawWorldModel, obs, terminated):
-    """(target z_{t+1} [B, T-1, O], valid [B, T-1]): a step whose action ended the episode has
-    no successor in the data (the next row is a fresh reset), so it is not a target."""
-    return model.normalise(obs[:, 1:]), ~terminated[:, :-1].bool()
+    def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
+        """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode."""
+        err = ((pred - self.normalise(x_next[self.spec.obs_key])) ** 2).mean(-1)
+        key = self.spec.terminated_key
+        if key is not None:
+            err = torch.where(x[key].bool(), torch.full_like(err, float("nan")), err)
+        return {"mse": err}

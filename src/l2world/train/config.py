@@ -1,19 +1,47 @@
-"""Training config and presets (``l2world train --preset NAME [NAME ...]``; presets stack)."""
+"""Run config in sections (data, model, optim, runtime) and the named presets of each family.
+
+``l2world train --preset NAME [NAME ...] --set key=value``: presets stack (later ones win); a key
+is ``section.field`` or a bare field name that exactly one section has. The model section is the
+registered model's own ``Config`` (``models.base``), so its keys depend on ``--model``. Every
+value is validated when the config is built; a bad one is a ``ConfigError`` naming the key.
+Runtime keys (``RUNTIME_KEYS``) do not change what a run computes and may differ on resume.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, fields
+
+from l2world.config import ConfigError, _coerce, _split
+
+
+def _check(section: str, cfg, rules: dict) -> None:
+    for key, (ok, what) in rules.items():
+        if not ok(getattr(cfg, key)):
+            raise ConfigError(f"{section}.{key} must be {what}, got {getattr(cfg, key)!r}")
+
+
+_POS = (lambda v: v >= 1, ">= 1")
+_NONNEG = (lambda v: v >= 0, ">= 0")
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    # model (see models.world_model.WorldModelConfig)
-    d_model: int = 128  # D
-    n_layers: int = 4  # L
-    n_heads: int = 4  # d
-    n_slots: int = 64  # l_M
-    chunk_size: int = 16  # GSA chunk length
-    # optimisation
+class DataConfig:
+    seq_len: int = 0  # training window in steps; 0 means the whole trajectory
+    segment_len: int = 0  # block recurrence: segment length with the state carried; 0 = off
+    loader_workers: int = 0  # data-loading worker processes (0: in the training process)
+    prefetch: int = 2  # batches prepared ahead per worker
+
+    def __post_init__(self):
+        _check("data", self, {"seq_len": _NONNEG, "segment_len": _NONNEG,
+                              "loader_workers": _NONNEG, "prefetch": _POS})
+        if self.seq_len == 1 or self.segment_len == 1:
+            raise ConfigError("data.seq_len and data.segment_len must be 0 or >= 2 "
+                              "(a window of one step has no target)")
+
+
+@dataclass(frozen=True)
+class OptimConfig:
     batch_size: int = 128  # trajectories per step
     epochs: float = 100.0  # passes over the training set (used when max_steps == 0)
     max_steps: int = 0  # optimizer steps; 0 means derive from epochs
@@ -22,24 +50,99 @@ class TrainConfig:
     warmup_steps: int = 1000  # linear warm-up from 0
     weight_decay: float = 0.01  # AdamW (PyTorch default)
     grad_clip: float = 1.0  # max global gradient norm
-    seq_len: int = 0  # window length in steps; 0 means the whole trajectory
-    segment_len: int = 0  # block recurrence: segment length with the state carried; 0 = off
-    # run
-    seed: int = 0
+    seed: int = 0  # model initialisation, batch order and windows
+
+    def __post_init__(self):
+        _check("optim", self, {
+            "batch_size": _POS, "max_steps": _NONNEG, "warmup_steps": _NONNEG,
+            "epochs": (lambda v: v > 0, "> 0"), "lr": (lambda v: v > 0, "> 0"),
+            "lr_final": _NONNEG, "weight_decay": _NONNEG, "grad_clip": (lambda v: v > 0, "> 0")})
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
     device: str = "auto"  # "auto" (CUDA when available, else CPU), "cpu", "cuda", "cuda:N"
     threads: int = 0  # torch intra-op threads; 0 leaves torch's default
-    compile: bool = False  # torch.compile the training step (measured: docs/benchmarks.md)
+    compile: bool = False  # torch.compile the model (measured: docs/benchmarks.md)
+    chunk_size: int = 16  # GSA chunk length of the training form (speed and memory only)
     log_every: int = 25  # steps between metric rows (JSONL, TensorBoard)
     ckpt_every: int = 200  # steps between checkpoints (also saved at the end and on SIGINT/TERM)
     keep_every: int = 0  # also keep a snapshot every N steps (early-stage checkpoints); 0 = off
 
-    def model_config(self):
-        from l2world.models.world_model import WorldModelConfig  # keeps torch out of `generate`
-        names = {f.name for f in fields(WorldModelConfig)}
-        return WorldModelConfig(**{k: getattr(self, k) for k in names if hasattr(self, k)})
+    def __post_init__(self):
+        _check("runtime", self, {"threads": _NONNEG, "chunk_size": _POS, "log_every": _POS,
+                                 "ckpt_every": _POS, "keep_every": _NONNEG})
 
 
-PRESETS: dict[str, dict] = {
+SECTIONS = {"data": DataConfig, "optim": OptimConfig, "runtime": RuntimeConfig}
+# Keys that may change when a run resumes: they change speed, not what is computed.
+RUNTIME_KEYS = tuple(f"runtime.{f.name}" for f in fields(RuntimeConfig)
+                     if f.name not in ("log_every", "ckpt_every", "keep_every")) + (
+    "data.loader_workers", "data.prefetch")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    model_name: str
+    model: object  # the registered model's Config
+    data: DataConfig
+    optim: OptimConfig
+    runtime: RuntimeConfig
+
+    def to_dict(self) -> dict:
+        return {"model_name": self.model_name, **{s: dataclasses.asdict(getattr(self, s))
+                                                  for s in ("model", *SECTIONS)}}
+
+
+def build_run_config(model_name: str, presets=(), overrides=()) -> RunConfig:
+    """The run config of ``model_name`` from stacked ``presets`` then ``overrides``
+    (``key=value`` strings or a dict)."""
+    from l2world.models.base import get_model
+    classes = {"model": get_model(model_name).Config, **SECTIONS}
+    owners: dict[str, list[str]] = {}
+    for sec, cls in classes.items():
+        for f in fields(cls):
+            owners.setdefault(f.name, []).append(sec)
+    values: dict[str, dict] = {s: {} for s in classes}
+
+    def put(key: str, value, where: str):
+        sec, _, name = key.rpartition(".")
+        if not sec:
+            if key not in owners:
+                valid = ", ".join(f"{s}.{f.name}" for s, c in classes.items() for f in fields(c))
+                raise ConfigError(f"unknown key {key!r} ({where}) for model {model_name}; "
+                                  f"valid: {valid}")
+            if len(owners[key]) > 1:
+                raise ConfigError(f"key {key!r} is ambiguous; write one of "
+                                  f"{', '.join(f'{s}.{key}' for s in owners[key])}")
+            sec, name = owners[key][0], key
+        if sec not in classes or name not in {f.name for f in fields(classes[sec])}:
+            raise ConfigError(f"unknown key {key!r} ({where}); sections: {', '.join(classes)}")
+        values[sec][name] = _coerce(classes[sec], name, value)
+
+    for name in presets:
+        if name not in PRESETS:
+            raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
+        for k, v in PRESETS[name].items():
+            if k.split(".")[-1] in owners or k.startswith(("data.", "optim.", "runtime.")):
+                put(k, v, f"preset {name}")
+            # a preset may carry keys of another model family; they are skipped for this one
+    items = overrides.items() if isinstance(overrides, dict) else map(_split, overrides)
+    for k, v in items:
+        put(k, v, "override")
+    built = {s: cls(**values[s]) for s, cls in classes.items()}
+    return RunConfig(model_name=model_name, **built)
+
+
+def run_config_from_dict(d: dict) -> RunConfig:
+    from l2world.models.base import get_model
+    return RunConfig(model_name=d["model_name"],
+                     model=get_model(d["model_name"]).Config(**d["model"]),
+                     **{s: cls(**d[s]) for s, cls in SECTIONS.items()})
+
+
+# Presets, one block per family. Keys are bare field names (see build_run_config).
+CARTPOLE_PRESETS: dict[str, dict] = {
     # Paper scale (appendix: D=128, L=4, d=4, l_M=64; batch 128, 100 epochs, 1e-4 -> 2.04e-5).
     "cartpole": {},
     # This machine: a smaller model and a step budget that trains in a few minutes on 2 cores.
@@ -49,3 +152,19 @@ PRESETS: dict[str, dict] = {
     "tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8, batch_size=4, max_steps=6,
                  warmup_steps=2, lr=1e-3, log_every=2, ckpt_every=3),
 }
+
+MAZE_PRESETS: dict[str, dict] = {
+    # Paper scale (appendix B.2/B.3: D=1024, L=18, 32 heads, l_M=64; batch 10, lr 2e-4 -> 8.8e-5;
+    # 10K-step trajectories in segments of block recurrence).
+    "maze-paper": dict(d_model=1024, n_layers=18, n_heads=32, n_slots=64, batch_size=10,
+                       epochs=10.0, lr=2e-4, lr_final=8.8e-5, warmup_steps=1000,
+                       seq_len=0, segment_len=1000, chunk_size=64),
+    # This machine: ~20 minutes of training on 2 cores (measured in docs/results.md).
+    "maze-cpu": dict(d_model=128, n_layers=3, n_heads=4, n_slots=64, batch_size=8,
+                     max_steps=1500, lr=1e-3, lr_final=1e-4, warmup_steps=100, seq_len=0,
+                     segment_len=250, log_every=25, ckpt_every=250),
+    "maze-tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8, batch_size=2, max_steps=4,
+                      warmup_steps=1, lr=1e-3, log_every=2, ckpt_every=2),
+}
+
+PRESETS: dict[str, dict] = {**CARTPOLE_PRESETS, **MAZE_PRESETS}

@@ -1,0 +1,139 @@
+"""The world-model protocol and the registry of world models by name.
+
+Contract (the trainer and the evaluator use nothing else):
+
+    model = get_model(name).build(config, spec, chunk_size)     # spec: data.spec.DataSpec
+    state = model.init_state(B, device)                          # None or nested tensors
+    loss, logs, state = model.loss(batch, state)                 # training segment, see below
+    pred, state = model.step(x_t, state)                         # one step, constant memory
+    errors = model.errors(pred, x_t, x_next)                     # {metric: [B]} of o_{t+1}
+    state2 = copy_state(state)                                   # cheap fork for rollouts
+
+``batch`` is a dict of tensors [B, L+1, ...] for ``model.train_keys`` (one step of overlap, so
+that L inputs have L targets); ``loss`` returns the mean loss over the segment's targets, a dict
+of floats to log, and the state after its L inputs (the trainer detaches it and carries it into
+the next segment: block recurrence). ``x_t`` / ``x_next`` are dicts of tensors [B, ...] for
+``model.eval_keys``. A model class registers with ``@register("name")``; its ``Config`` is a
+frozen dataclass of what changes the model (runtime knobs such as the GSA chunk length are
+passed separately and may change on resume).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict
+from typing import ClassVar
+
+import torch
+import torch.nn as nn
+
+from l2world.data.spec import DataSpec
+from l2world.errors import L2WorldError
+
+
+class ModelError(L2WorldError, ValueError):
+    """An unknown model name, or data whose spec the model cannot use."""
+
+
+class WorldModel(nn.Module):
+    """Base class of every registered world model (see the module docstring for the contract)."""
+
+    name: ClassVar[str] = ""
+    Config: ClassVar[type]
+
+    def __init__(self, cfg, spec: DataSpec):
+        super().__init__()
+        self.cfg, self.spec = cfg, spec
+
+    @classmethod
+    def build(cls, cfg, spec: DataSpec, chunk_size: int = 16) -> WorldModel:
+        cls.check_spec(spec, "train")
+        return cls(cfg, spec, chunk_size)
+
+    @classmethod
+    def check_spec(cls, spec: DataSpec, use: str) -> None:
+        """Raise ModelError when data with ``spec`` cannot be used for ``use`` ("train" or
+        "eval")."""
+        raise NotImplementedError
+
+    @property
+    def train_keys(self) -> tuple[str, ...]:
+        raise NotImplementedError
+
+    def eval_keys(self, spec: DataSpec) -> tuple[str, ...]:
+        raise NotImplementedError
+
+    def prepare(self) -> None:
+        """Called once on a fresh run before training (e.g. load frozen pre-trained parts)."""
+
+    def init_state(self, batch_size: int, device=None):
+        return None
+
+    def loss(self, batch: dict, state):
+        raise NotImplementedError
+
+    def step(self, x: dict, state):
+        raise NotImplementedError
+
+    def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
+        raise NotImplementedError
+
+    def config_dict(self) -> dict:
+        return asdict(self.cfg)
+
+    def trainable_parameters(self):
+        return [p for p in self.parameters() if p.requires_grad]
+
+
+def copy_state(state):
+    """A deep copy of a (nested list/tuple of) state tensors, for forked rollouts."""
+    if state is None:
+        return None
+    if isinstance(state, torch.Tensor):
+        return state.clone()
+    if isinstance(state, (list, tuple)):
+        return type(state)(copy_state(s) for s in state)
+    return copy.deepcopy(state)
+
+
+_REGISTRY: dict[str, type[WorldModel]] = {}
+
+
+def register(name: str):
+    def wrap(cls):
+        if name in _REGISTRY and _REGISTRY[name] is not cls:
+            raise RuntimeError(f"world model {name!r} registered twice")
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+    return wrap
+
+
+def _load_builtin() -> None:
+    import l2world.models.image  # noqa: F401  (registers l2world-image)
+    import l2world.models.world_model  # noqa: F401  (registers l2world-raw)
+
+
+def model_names() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def get_model(name: str) -> type[WorldModel]:
+    _load_builtin()
+    if name not in _REGISTRY:
+        raise ModelError(f"unknown model {name!r}; registered: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name]
+
+
+# The model trained by default on each observation kind.
+DEFAULT_MODEL = {"raw": "l2world-raw", "latent": "l2world-image"}
+
+
+def default_model_for(spec: DataSpec) -> str:
+    if spec.obs_kind not in DEFAULT_MODEL:
+        raise ModelError(
+            f"no default model for {spec.obs_kind!r} observations"
+            + (": train a VAE (l2world train-vae) and encode the frames (l2world encode) first, "
+               "then train on the latent store" if spec.obs_kind == "image" else ""))
+    return DEFAULT_MODEL[spec.obs_kind]

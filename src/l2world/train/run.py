@@ -1,0 +1,147 @@
+"""Run directories and checkpoints, shared by training and evaluation.
+
+A run directory holds ``config.json`` (the resolved run config, the dataset's spec and identity,
+the package version), ``train_envs.json`` (ids of the training environments, for seen/unseen
+evaluation, plus the cart-pole env table), ``ckpt.pt`` (latest checkpoint, written atomically and fsynced), ``metrics.jsonl``,
+``tb/`` (TensorBoard) and, with ``keep_every``, ``snapshots/step-NNNNNNN.pt``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import torch
+
+from l2world import __version__
+from l2world.config import diff
+from l2world.data.format import read_json, write_json_atomic
+from l2world.data.spec import DataSpec, spec_of
+from l2world.errors import L2WorldError
+from l2world.models.base import WorldModel, get_model
+from l2world.train.config import RUNTIME_KEYS, RunConfig, run_config_from_dict
+
+
+class RunError(L2WorldError):
+    """A run directory that cannot be (re)used as asked, or a checkpoint that does not fit."""
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise RunError(f"device {name!r} is not a torch device (use auto, cpu, cuda, cuda:N)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise RunError(f"device {name!r} asked for, but torch sees no CUDA device")
+    return dev
+
+
+def save_atomic(obj, path: Path) -> None:
+    """torch.save to a temporary name, fsync, rename: a kill leaves the old file or the new."""
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def manifest_digest(ds_dir: Path) -> str:
+    return hashlib.sha256((Path(ds_dir) / "manifest.json").read_bytes()).hexdigest()
+
+
+def env_ids(ds_dir: Path) -> list:
+    """Identifiers of a dataset's environments: cart-pole env ids, or maze task ids."""
+    ds_dir = Path(ds_dir)
+    if (ds_dir / "envs.json").exists():
+        return [e["id"] for e in read_json(ds_dir / "envs.json")["envs"]]
+    if (ds_dir / "tasks.json").exists():
+        return [t["task_id"] for t in read_json(ds_dir / "tasks.json")["tasks"]]
+    return []
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict:
+    """Create the run dir, or check that an existing one is this same run (then it resumes)."""
+    meta = {"l2world_version": __version__, "run": cfg.to_dict(),
+            "spec": spec_of(manifest).to_dict(),
+            "dataset": {"path": str(Path(ds_dir).resolve()), "name": manifest["name"],
+                        "kind": manifest["kind"], "manifest_sha256": manifest_digest(ds_dir)}}
+    cpath = out / "config.json"
+    if cpath.exists():
+        old = read_json(cpath)
+        if "run" not in old:
+            raise RunError(f"{out}: a run of an older l2world version (no sectioned config); "
+                           "train into a new --out")
+        changes = {k: v for k, v in diff(_flat(old["run"]), _flat(meta["run"])).items()
+                   if k not in RUNTIME_KEYS}
+        changes.update({f"dataset.{k}": v for k, v in
+                        diff(old.get("dataset", {}), meta["dataset"]).items() if k != "path"})
+        if changes:
+            raise RunError(f"{out} holds a run with a different config ({changes}); "
+                           "use another --out, or the same options to resume it")
+        if old["run"] != meta["run"]:  # runtime keys changed: record the new ones
+            old["run"] = meta["run"]
+            write_json_atomic(cpath, old)
+        return old
+    if out.exists() and any(out.iterdir()):
+        raise RunError(f"{out} exists, is not empty and holds no l2world run; use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    table = read_json(ds_dir / "envs.json") if (ds_dir / "envs.json").exists() else {}
+    write_json_atomic(out / "train_envs.json", {"ids": env_ids(ds_dir), **table})
+    write_json_atomic(cpath, meta)
+    return meta
+
+
+def build_model(cfg: RunConfig, spec: DataSpec) -> WorldModel:
+    return get_model(cfg.model_name).build(cfg.model, spec, cfg.runtime.chunk_size)
+
+
+def load_checkpoint(path: Path, model: WorldModel) -> dict:
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except (EOFError, RuntimeError, OSError) as e:
+        raise RunError(f"{path}: unreadable checkpoint ({e})") from None
+    if ckpt.get("model_name", model.name) != model.name:
+        raise RunError(f"{path}: checkpoint of model {ckpt.get('model_name')!r}, not {model.name!r}")
+    if ckpt.get("model_config") != model.config_dict():
+        raise RunError(f"{path}: checkpoint of another model config "
+                       f"({diff(ckpt.get('model_config') or {}, model.config_dict())})")
+    model.load_state_dict(ckpt["model"])
+    return ckpt
+
+
+def load_run(run: str | Path, checkpoint: str | Path | None = None, device: str = "cpu"):
+    """(model in eval mode, run meta) of a run directory, from ``ckpt.pt`` or ``checkpoint``."""
+    run = Path(run)
+    cpath = run / "config.json"
+    if not cpath.exists():
+        raise RunError(f"{run}: not an l2world run (no config.json)")
+    meta = read_json(cpath)
+    if "run" not in meta:
+        raise RunError(f"{cpath}: a run of an older l2world version; retrain it")
+    ckpt = Path(checkpoint) if checkpoint else run / "ckpt.pt"
+    if not ckpt.exists():
+        raise RunError(f"{ckpt}: no checkpoint (has the run trained yet?)")
+    cfg = run_config_from_dict(meta["run"])
+    model = build_model(cfg, DataSpec.from_dict(meta["spec"], f"{cpath}: spec"))
+    state = load_checkpoint(ckpt, model)
+    meta["checkpoint"] = {"path": str(ckpt), "step": int(state.get("step", -1))}
+    return model.to(resolve_device(device)).eval(), meta
