@@ -93,6 +93,15 @@ def test_er_bound_fails_where_kl_closest_is_not_tv_closest(run):
         assert hit == {t for t in r.t if t_fail is not None and t > t_fail}
     assert summary["splits"]["unseen"]["crossing"]["measured_argmax"]["kind"] == "cross"
     assert summary["splits"]["seen"]["tv_at_t_max"]["ER-argmax"] == 0.0
+    # the counts of e0 whose closest envs differ are those of best_match
+    m = r.splits["unseen"]["match"]
+    assert summary["splits"]["unseen"]["closest_differ"] == {
+        "n": 4, "forward_kl_vs_tv": int((m["kl_env"] != m["bme_env"]).sum()),
+        "reverse_kl_vs_tv": int((m["rkl_env"] != m["bme_env"]).sum())}
+    assert summary["splits"]["unseen"]["closest_differ"]["forward_kl_vs_tv"] == len(
+        [e for e in envs.values() if not e["kl_env_is_bme_env"]]) > 0
+    assert summary["splits"]["seen"]["closest_differ"] == {
+        "n": 2, "forward_kl_vs_tv": 0, "reverse_kl_vs_tv": 0}
 
 
 def test_constructed_violations_are_reported(run):

@@ -174,10 +174,13 @@ def _fmt_cross(c: dict | None) -> str:
 
 
 def markdown_table(summary: dict) -> str:
-    """One row per family: constants, unseen BME, crossings and bound violations."""
-    head = ("| family | alpha | D | T_min (EL) | BME unseen | crossing seen: measured / bounds"
+    """One row per family: constants, unseen BME, how many unseen e0 have a forward-KL-
+    closest (e*) or reverse-KL-closest (the paper's e0_hat) env that is not the TV-closest,
+    crossings and bound violations."""
+    head = ("| family | alpha | D | T_min (EL) | BME unseen | unseen e0: e* / e0_hat not "
+            "TV-closest | crossing seen: measured / bounds"
             " | crossing unseen: measured / bounds | ER violations | EL violations |")
-    lines = [head, "|---" * 9 + "|"]
+    lines = [head, "|---" * 10 + "|"]
     for label, f in summary["families"].items():
         c, s = f["constants"], f["splits"]
         cross = [f"{_fmt_cross(s[k]['crossing']['measured_argmax'])} / "
@@ -187,8 +190,10 @@ def markdown_table(summary: dict) -> str:
         n_el = sum(len(v["violations"]) for k, v in f["checks"].items()
                    if k.startswith("EL") and "outside" not in k)
         bme = f"{s['unseen']['mean_bme']:.3f}" if "unseen" in s else "-"
+        d = s.get("unseen", {}).get("closest_differ")
+        differ = f"{d['forward_kl_vs_tv']} / {d['reverse_kl_vs_tv']} of {d['n']}" if d else "-"
         lines.append(f"| {label} | {c['alpha']:.2f} | {c['max_tv']:.3f} | {c['el_t_min']:.0f} "
-                     f"| {bme} | {cross[0]} | {cross[1]} | {n_er} | {n_el} |")
+                     f"| {bme} | {differ} | {cross[0]} | {cross[1]} | {n_er} | {n_el} |")
     return "\n".join(lines) + "\n"
 
 
@@ -217,6 +222,14 @@ def render(out: Path) -> Path:
     table = markdown_table(summary)
     (out / "table.md").write_text(table)
     checks = [f"- {k}: {n} violating points" for k, n in summary["violations"].items()]
+    differ = [f["splits"]["unseen"]["closest_differ"] for f in summary["families"].values()
+              if "unseen" in f["splits"]]
+    n = sum(d["n"] for d in differ)
+    if n:
+        checks.append(f"- unseen e0 whose forward-KL-closest env e* is not the TV-closest: "
+                      f"{sum(d['forward_kl_vs_tv'] for d in differ)} of {n}; whose paper's "
+                      f"e0_hat (reverse KL) is not: {sum(d['reverse_kl_vs_tv'] for d in differ)}"
+                      f" of {n}")
     text = ["# Theorem 1 with ideal learners", "",
             f"Config: `config.json`; {len(summary['families'])} families in "
             f"{summary['seconds']:.1f} s. Definitions: docs/theory.md.", "", table,

@@ -243,10 +243,17 @@ def summarise(run: FamilyRun, delta: float) -> dict:
                                          and bound_x["t"] > run.constants.el_t_min)
         out["splits"][split] = {
             "envs": [{"env_id": e, "bme": float(b), "bme_env": int(i), "kl_env": int(k),
-                      "tv_kl_env": float(tk), "kl_env_is_bme_env": bool(i == k),
+                      "rkl_env": int(rk), "tv_kl_env": float(tk),
+                      "kl_env_is_bme_env": bool(i == k),
                       "er_bound_fails_beyond_t": B.er_fail_t(c.n_envs, c.alpha, b, tk)}
-                     for e, b, i, k, tk in zip(s["ids"], bme, s["match"]["bme_env"],
-                                               s["match"]["kl_env"], s["match"]["tv_kl_env"])],
+                     for e, b, i, k, rk, tk in zip(
+                         s["ids"], bme, s["match"]["bme_env"], s["match"]["kl_env"],
+                         s["match"]["rkl_env"], s["match"]["tv_kl_env"])],
+            # how often the proof's three "closest" envs differ (docs/theory.md)
+            "closest_differ": {
+                "n": len(bme),
+                "forward_kl_vs_tv": int((s["match"]["kl_env"] != s["match"]["bme_env"]).sum()),
+                "reverse_kl_vs_tv": int((s["match"]["rkl_env"] != s["match"]["bme_env"]).sum())},
             "mean_bme": float(bme.mean()),
             "tv_at_t_max": {m: float(v[-1]) for m, v in mean.items()},
             "crossing": {"measured_argmax": B.crossing(run.t, mean["ER-argmax"],
