@@ -134,13 +134,15 @@ def parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_demo)
 
     b = sub.add_parser("bench", help="benchmarks; print and write JSON")
-    b.add_argument("what", choices=["generate", "gsa", "train", "maze", "maze-generate"])
+    b.add_argument("what", choices=["generate", "gsa", "train", "maze", "maze-generate", "model"])
     b.add_argument("--out", help="write the JSON here")
     b.add_argument("--scale", type=float, default=1.0, help="generate: dataset scale")
     b.add_argument("--workers", type=int, default=2, help="generate: workers")
     b.add_argument("--steps", type=int, default=20, help="train: timed steps")
     b.add_argument("--preset", nargs="+", default=["cartpole"], help="train: presets")
     b.add_argument("--no-compile", action="store_true", help="train: eager only")
+    from l2world.bench.args import add_bench_args
+    add_bench_args(b)
     b.set_defaults(func=_bench)
 
     from l2world.theory.cli import add_parser as add_theory_parser

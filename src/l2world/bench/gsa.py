@@ -10,6 +10,7 @@ import time
 
 import torch
 
+from l2world.config import ConfigError
 from l2world.models.sequence import SequenceConfig, SequenceModel
 
 
@@ -41,6 +42,7 @@ def bench_gsa(
     threads: int | None = None,
     chunk_size: int = 16,
     include_naive: bool = True,
+    naive_max_tokens: int = 6400,
 ) -> dict:
     """Training tokens/s (forward + backward of a mean-square loss) in chunk and naive mode, and
     recurrent ``step`` tokens/s (no grad), for a float32 model on CPU.
@@ -48,8 +50,23 @@ def bench_gsa(
     max_rss_mb_after_* is the process-wide peak so far, so it is cumulative in the order
     step, chunk, naive: a later phase shows its own peak only if it exceeds the earlier ones.
     include_naive=False skips the naive reference, whose autograd graph grows to several GB
-    (about 4.4 GB at the defaults, proportional to batch_size * seq_len).
+    (about 4.4 GB at the defaults, proportional to batch_size * seq_len); so does a batch of
+    more than naive_max_tokens tokens, with the reason in ``naive_skipped``.
     """
+    for key, value in (("batch_size", batch_size), ("seq_len", seq_len), ("d_model", d_model),
+                       ("n_layers", n_layers), ("n_heads", n_heads), ("n_slots", n_slots),
+                       ("repeats", repeats), ("chunk_size", chunk_size)):
+        if value < 1:
+            raise ConfigError(f"bench gsa: {key} must be >= 1, got {value}")
+    if d_model % n_heads:
+        raise ConfigError(f"bench gsa: d_model={d_model} is not divisible by heads={n_heads}")
+    tokens = batch_size * seq_len
+    naive_skipped = None
+    if include_naive and tokens > naive_max_tokens:
+        include_naive = False
+        naive_skipped = (f"batch of {tokens} tokens > naive_max_tokens {naive_max_tokens}: the "
+                         "naive reference's autograd graph grows with the tokens (4.4 GB at the "
+                         "paper size, 32 x 200)")
     previous_threads = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(threads)
@@ -59,7 +76,6 @@ def bench_gsa(
         torch.manual_seed(0)
         model = SequenceModel(cfg)
         x = torch.randn(batch_size, seq_len, d_model)
-        tokens = batch_size * seq_len
         result = {
             "settings": {"batch_size": batch_size, "seq_len": seq_len, "d_model": d_model,
                          "n_layers": n_layers, "n_heads": n_heads, "n_slots": n_slots,
@@ -69,6 +85,8 @@ def bench_gsa(
             "cpu": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
         }
+        if naive_skipped:
+            result["naive_skipped"] = naive_skipped
 
         def run_steps():
             with torch.no_grad():
@@ -96,3 +114,9 @@ def bench_gsa(
         return result
     finally:
         torch.set_num_threads(previous_threads)
+
+
+def bench_gsa_from_args(args) -> dict:
+    """``l2world bench gsa``: the size flags and --seq-len that are set override the defaults."""
+    from l2world.bench.args import SIZE_FLAGS, set_flags
+    return bench_gsa(**set_flags(args, {**SIZE_FLAGS, "seq_len": "seq_len"}))

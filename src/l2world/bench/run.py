@@ -114,6 +114,9 @@ def run_bench(what: str, args) -> dict:
         from l2world.bench.maze_render import bench_maze_render
         result.update(bench_maze_render())
     elif what == "gsa":
-        from l2world.bench.gsa import bench_gsa
-        result.update(bench_gsa())
+        from l2world.bench.gsa import bench_gsa_from_args
+        result.update(bench_gsa_from_args(args))
+    elif what == "model":
+        from l2world.bench.model import bench_model_from_args
+        result.update(bench_model_from_args(args))
     return result

@@ -1,0 +1,39 @@
+"""Flags of ``l2world bench gsa`` and ``l2world bench model``; no torch import here, so that
+building the CLI parser stays cheap."""
+
+from __future__ import annotations
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    """"1000,4000" -> (1000, 4000); argparse turns the ValueError into a usage error."""
+    return tuple(int(v) for v in text.split(","))
+
+
+def add_bench_args(parser) -> None:
+    """Flags of ``l2world bench gsa`` and ``l2world bench model`` (unset: the bench's default)."""
+    ints = _int_list
+    add = parser.add_argument
+    add("--d-model", type=int, help="gsa, model: width D (default 128)")
+    add("--heads", type=int, help="gsa, model: heads H (default 4)")
+    add("--slots", type=int, help="gsa, model: GSA slots per head M (default 64)")
+    add("--layers", type=int, help="gsa, model: layers L (default 4)")
+    add("--chunk-size", type=int, help="gsa, model: chunk size C of the chunk form (default 16)")
+    add("--seq-len", type=int, help="gsa: sequence length T (default 200)")
+    add("--repeats", type=int, help="gsa, model: timed repeats (default 3 / 5)")
+    add("--seq-lens", type=ints, metavar="T,T,...", help="model: training T list (1000,4000,10000)")
+    add("--tokens-per-batch", type=int, help="model: training batch B = this // T (default 8192)")
+    add("--threads", type=ints, metavar="N,N", help="model: torch thread counts (default 1,2)")
+    add("--max-seconds", type=float, help="model: skip a variant projected slower per call (30)")
+    add("--positions", type=ints, metavar="P,P", help="model: inference positions (100,10000)")
+    add("--decode-steps", type=int, help="model: steps per inference sample (default 32)")
+    add("--no-memory", action="store_true", help="model: skip the peak-RSS subprocesses")
+
+
+SIZE_FLAGS = {"d_model": "d_model", "heads": "n_heads", "slots": "n_slots",
+              "layers": "n_layers", "chunk_size": "chunk_size", "repeats": "repeats"}
+
+
+def set_flags(args, names: dict) -> dict:
+    """{keyword: value} for the flags in `names` ({flag dest: keyword}) that were given."""
+    return {key: getattr(args, flag) for flag, key in names.items()
+            if getattr(args, flag, None) is not None}
