@@ -1,0 +1,335 @@
+"""``l2world train-vae``: stage 1, the ResNet VAE on frames sampled from a maze frame set.
+
+A run dir holds ``config.json`` (the resolved config, the dataset it trains on), ``ckpt.pt``
+(written atomically: temp file, fsync, rename), ``metrics.jsonl`` (train rows every
+``log_every`` steps; held-out PSNR every ``eval_every``), ``recon.png`` (held-out originals over
+their reconstructions) and, when done, ``summary.json``. Re-running the same command resumes
+(model, optimizer, sampler and torch RNG); SIGINT/SIGTERM checkpoint and exit; a dir holding
+something else is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from l2world import __version__
+from l2world.config import diff, to_dict
+from l2world.data.format import DatasetError, ShardedDataset, read_json, write_json_atomic
+from l2world.data.spec import spec_of
+from l2world.errors import L2WorldError
+from l2world.models.vae import VAE, frames_to_input, n_params, psnr, vae_loss
+from l2world.train.vae_config import RUNTIME_KEYS, VAETrainConfig
+
+
+class VAERunError(L2WorldError):
+    """A train-vae run dir that cannot be (re)used as asked, or a run that diverged."""
+
+
+class FrameSource:
+    """Frames of an image dataset, split by whole trajectories into training and held-out.
+
+    Reads lazily from the memory-mapped shards: ``sample`` touches only the frames it returns.
+    """
+
+    def __init__(self, ds: ShardedDataset, holdout_frac: float, eval_frames: int, seed: int):
+        self.ds = ds
+        self.spec = spec_of(ds.manifest, str(ds.root / "manifest.json"))
+        if self.spec.obs_kind != "image":
+            raise DatasetError(f"{ds.root}: holds {self.spec.obs_kind!r} observations; "
+                               "train-vae needs an image frame set")
+        self.key = self.spec.obs_key
+        n = len(ds)
+        if n < 2:
+            raise DatasetError(f"{ds.root}: {n} trajectory; train-vae holds out whole "
+                               "trajectories and needs at least 2")
+        order = np.random.default_rng([seed, 11]).permutation(n)
+        n_hold = min(n - 1, max(1, round(n * holdout_frac)))
+        self.holdout, self.train = np.sort(order[:n_hold]), np.sort(order[n_hold:])
+        self.traj_len = int(ds.shards[0].arrays[self.key].shape[1])
+        rng = np.random.default_rng([seed, 12])
+        self.eval_frames = self.read(rng.choice(self.holdout, eval_frames),
+                                     rng.integers(0, self.traj_len, eval_frames))
+
+    @property
+    def resolution(self) -> int:
+        return int(self.spec.obs_shape[0])
+
+    def read(self, traj: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """uint8 [n, H, W, 3]: frame t[i] of trajectory traj[i]."""
+        out = []
+        for i, ti in zip(traj, t):
+            shard, j = self.ds.locate(int(i))
+            out.append(np.asarray(shard.arrays[self.key][j, int(ti)]))
+        return np.stack(out)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n training frames drawn uniformly (every trajectory has the same length)."""
+        return self.read(rng.choice(self.train, n), rng.integers(0, self.traj_len, n))
+
+
+def lr_at(cfg: VAETrainConfig, step: int, total: int) -> float:
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = min(1.0, (step - cfg.warmup_steps) / max(1, total - cfg.warmup_steps))
+    return cfg.lr_final + (cfg.lr - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def kl_weight_at(cfg: VAETrainConfig, step: int) -> float:
+    if cfg.kl_warmup_steps == 0:
+        return cfg.kl_weight
+    return cfg.kl_weight * min(1.0, step / cfg.kl_warmup_steps)
+
+
+def total_steps(cfg: VAETrainConfig, n_train_frames: int) -> int:
+    if cfg.max_steps > 0:
+        return cfg.max_steps
+    return max(1, math.ceil(cfg.epochs * n_train_frames / cfg.batch_size))
+
+
+def save_atomic(obj, path: Path) -> None:
+    """torch.save to a temp file, fsync, then rename: a crash leaves the old file or the new."""
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def prepare_run(out: Path, cfg: VAETrainConfig, ds: ShardedDataset) -> dict:
+    """Create the run dir, or check that an existing one is this same run (then it resumes)."""
+    digest = hashlib.sha256((ds.root / "manifest.json").read_bytes()).hexdigest()
+    meta = {"l2world_version": __version__, "stage": "train-vae", "train_vae": to_dict(cfg),
+            "model": cfg.model_config().to_dict(),
+            "dataset": {"path": str(ds.root.resolve()), "name": ds.manifest.get("name"),
+                        "kind": ds.manifest.get("kind"), "manifest_sha256": digest}}
+    meta["train_vae"]["channels"] = list(cfg.channels)
+    cpath = out / "config.json"
+    if cpath.exists():
+        old = read_json(cpath)
+        if old.get("stage") != "train-vae":
+            raise VAERunError(f"{out} holds a run of another stage; use another --out")
+        changes = {**{k: v for k, v in diff(old.get("train_vae", {}), meta["train_vae"]).items()
+                      if k not in RUNTIME_KEYS},
+                   **{f"dataset.{k}": v for k, v in
+                      diff(old.get("dataset", {}), meta["dataset"]).items() if k != "path"}}
+        if changes:
+            raise VAERunError(f"{out} holds a train-vae run with a different config ({changes}); "
+                              "use another --out, or the same options to resume it")
+        write_json_atomic(cpath, {**old, "train_vae": meta["train_vae"]})  # runtime keys
+        return old
+    if out.exists() and any(out.iterdir()):
+        raise VAERunError(f"{out} exists, is not empty and holds no train-vae run; "
+                          "use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(cpath, meta)
+    return meta
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise VAERunError(f"device {name!r} is not a torch device (auto, cpu, cuda, cuda:N)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise VAERunError(f"device {name!r} asked for, but torch sees no CUDA device")
+    return dev
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM ask the loop to checkpoint and stop at the end of the current step."""
+
+    def __init__(self):
+        self.set, self._old = False, {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, *_):
+        self.set = True
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Keep the rows of steps <= ``step`` (the checkpoint's): a resumed run logs no row twice."""
+    if not path.exists():
+        return
+    rows = [l for l in path.read_text().splitlines() if l.strip()]
+    keep = [l for l in rows if json.loads(l)["step"] <= step]
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text("".join(l + "\n" for l in keep))
+    os.replace(tmp, path)
+
+
+def _to_input(frames: np.ndarray, device: torch.device, channels_last: bool) -> torch.Tensor:
+    x = frames_to_input(torch.from_numpy(frames).to(device))
+    return x.contiguous(memory_format=torch.channels_last) if channels_last else x
+
+
+@torch.no_grad()
+def evaluate_recon(vae: VAE, frames: np.ndarray, cfg: VAETrainConfig, device: torch.device,
+                   batch: int = 256) -> tuple[float, torch.Tensor]:
+    """(mean PSNR over frames, reconstructions [n, 3, H, W]) of uint8 frames [n, H, W, 3]
+    decoded from their means (no sampling)."""
+    was = vae.training
+    vae.eval()
+    scores, recons = [], []
+    for a in range(0, len(frames), batch):
+        x = _to_input(frames[a:a + batch], device, cfg.channels_last)
+        with torch.autocast(device.type, torch.bfloat16, enabled=cfg.bf16):
+            recon = vae.decode(vae.encode(x)[0])
+        scores.append(psnr(recon, x).cpu())
+        recons.append(recon.float().cpu())
+    vae.train(was)
+    return float(torch.cat(scores).mean()), torch.cat(recons)
+
+
+def save_grid(path: Path, originals: np.ndarray, recons: torch.Tensor) -> None:
+    """PNG: originals (uint8 [n, H, W, 3]) in the top row, reconstructions below."""
+    from PIL import Image
+    rec = (recons.clamp(0, 1).permute(0, 2, 3, 1).numpy() * 255 + 0.5).astype(np.uint8)
+    grid = np.concatenate([np.concatenate(list(originals), 1), np.concatenate(list(rec), 1)], 0)
+    scale = max(1, 128 // originals.shape[1])  # small frames are enlarged to be seen
+    img = Image.fromarray(grid).resize((grid.shape[1] * scale, grid.shape[0] * scale),
+                                       Image.NEAREST)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}.png")
+    img.save(tmp)
+    os.replace(tmp, path)
+
+
+def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progress: bool = True,
+              stop_at: int | None = None) -> Path:
+    """Train (or resume) the VAE run ``out`` on the frame set ``dataset``. ``stop_at``: stop
+    as a signal would after that step (checkpoint, KeyboardInterrupt); for tests."""
+    # Checksums are checked at generation and by an explicit verify; hashing a paper-scale set
+    # on every start would read all of it.
+    ds = ShardedDataset(Path(dataset), verify=False)
+    src = FrameSource(ds, cfg.holdout_frac, cfg.eval_frames, cfg.seed)
+    if src.resolution != cfg.resolution:
+        raise VAERunError(f"resolution={cfg.resolution} but {ds.root} holds "
+                          f"{src.resolution}x{src.resolution} frames; pick the matching preset "
+                          "or --set resolution=...")
+    out = Path(out)
+    prepare_run(out, cfg, ds)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    device = _device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    vae = VAE(cfg.model_config()).to(device)
+    if cfg.channels_last:
+        vae = vae.to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(vae.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    rng = np.random.default_rng([cfg.seed, 13])
+    total = total_steps(cfg, len(src.train) * src.traj_len)
+    ckpt_path, mpath = out / "ckpt.pt", out / "metrics.jsonl"
+    step = 0
+    if ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        vae.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        rng.bit_generator.state = ckpt["rng"]
+        torch.set_rng_state(ckpt["torch_rng"])
+        if device.type == "cuda" and ckpt.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
+        step = ckpt["step"]
+    _truncate_metrics(mpath, step if ckpt_path.exists() else -1)
+
+    def checkpoint():
+        save_atomic({"model": vae.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                     "total_steps": total, "rng": rng.bit_generator.state,
+                     "torch_rng": torch.get_rng_state(),
+                     "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+                     "vae_config": cfg.model_config().to_dict(), "train_config": to_dict(cfg)},
+                    ckpt_path)
+
+    def evaluate(row: dict):
+        score, recons = evaluate_recon(vae, src.eval_frames, cfg, device)
+        row["eval_psnr"] = round(score, 4)
+        k = cfg.grid_frames
+        save_grid(out / "recon.png", src.eval_frames[:k], recons[:k])
+
+    bar = tqdm(total=total, initial=step, desc=f"train-vae {out.name}", disable=not progress,
+               dynamic_ncols=True, unit="step")
+    t_start, data_s, step_s = time.perf_counter(), 0.0, 0.0
+    with _StopFlag() as stop, open(mpath, "a") as log, bar:
+        if step == 0:
+            row = {"step": 0}
+            evaluate(row)
+            log.write(json.dumps(row) + "\n")
+        while step < total and not stop.set:
+            t0 = time.perf_counter()
+            x = _to_input(src.sample(rng, cfg.batch_size), device, cfg.channels_last)
+            t1 = time.perf_counter()
+            for g in opt.param_groups:
+                g["lr"] = lr_at(cfg, step, total)
+            with torch.autocast(device.type, torch.bfloat16, enabled=cfg.bf16):
+                loss, parts = vae_loss(vae, x, kl_weight_at(cfg, step))
+            if not torch.isfinite(loss):
+                raise VAERunError(f"{out}: loss is {float(loss)} at step {step + 1}; the last "
+                                  f"checkpoint is kept (lower lr or check the data)")
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(vae.parameters(), cfg.grad_clip)
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+            step += 1
+            data_s, step_s = data_s + t1 - t0, step_s + time.perf_counter() - t1
+            bar.update(1)
+            row = {}
+            if step % cfg.log_every == 0 or step == total:
+                row.update(loss=float(loss), mse=parts["mse"], kl=parts["kl"],
+                           kl_weight=kl_weight_at(cfg, step - 1), lr=opt.param_groups[0]["lr"],
+                           grad_norm=float(grad_norm), data_s=round(data_s, 4),
+                           step_s=round(step_s, 4),
+                           frames_per_s=round(cfg.batch_size * cfg.log_every /
+                                              max(data_s + step_s, 1e-9), 1))
+                data_s = step_s = 0.0
+                bar.set_postfix(mse=f"{parts['mse']:.4g}")
+            if step % cfg.eval_every == 0 or step == total:
+                evaluate(row)
+            if row:
+                log.write(json.dumps({"step": step, **row}) + "\n")
+                log.flush()
+            if step % cfg.ckpt_every == 0 or step == total:
+                checkpoint()
+            if stop_at is not None and step >= stop_at:
+                stop.set = True
+        if stop.set:
+            checkpoint()
+    if stop.set:
+        raise KeyboardInterrupt(f"stopped at step {step}; checkpoint saved, rerun to resume")
+    last = [json.loads(l) for l in mpath.read_text().splitlines() if l.strip()][-1]
+    write_json_atomic(out / "summary.json", {
+        "step": step, "total_steps": total, "eval_psnr": last.get("eval_psnr"),
+        "n_params": n_params(vae), "train_frames": int(len(src.train) * src.traj_len),
+        "holdout_trajectories": src.holdout.tolist(), "seconds_this_session":
+            round(time.perf_counter() - t_start, 2)})
+    return out
+
+
+def train_vae_from_args(a) -> Path:
+    from l2world.config import build
+    from l2world.train.vae_config import PRESETS
+    presets = [p for item in a.preset for p in item.split(",") if p]
+    overrides = list(a.set) + ([f"max_steps={a.max_steps}"] if a.max_steps is not None else [])
+    cfg = build(VAETrainConfig, PRESETS, presets, overrides)
+    return train_vae(cfg, a.dataset, a.out, progress=not a.no_progress)
