@@ -191,12 +191,12 @@ class ImageWorldModel(WorldModel):
             per = gaussian_kl(target, target_std, mean, std).mean(-1)
         else:
             per = ((mean - target) ** 2).mean(-1)
-        logs = {"latent_mse": float(((mean - target) ** 2).mean())}
+        logs = {"latent_mse": float(((mean.detach() - target) ** 2).mean())}
         if cfg.pixel_loss_weight > 0:
             pix = ((self.vae.decode(mean.flatten(0, 1)) - self.vae.decode(target.flatten(0, 1)))
                    ** 2).flatten(1).mean(1).view(B, T1 - 1)
             per = per + cfg.pixel_loss_weight * pix
-            logs["pixel_mse"] = float(pix.mean())
+            logs["pixel_mse"] = float(pix.detach().mean())
         weight = torch.ones_like(per)
         if mask is not None:
             weight = torch.where(mask, cfg.mask_loss_weight, 1.0)
