@@ -15,24 +15,32 @@ def _generate(a):
         print(f"dataset ready: {generate_maze_from_args(a)}")
         return
     if not a.dataset:
-        raise ValueError("generate cartpole: --dataset NAME is required")
+        from l2world.data.format import DatasetError
+        raise DatasetError("generate cartpole: --dataset NAME is required")
     from l2world.data.generate import generate_cartpole
     path = generate_cartpole(a.dataset, a.out, a.scale, a.seed, a.workers,
                              progress=not a.no_progress)
     print(f"dataset ready: {path}")
 
 
+def _presets(items) -> list[str]:
+    return [p for item in items for p in item.split(",") if p]
+
+
 def _train_config(a):
-    from l2world.config import build
-    from l2world.train.config import PRESETS, TrainConfig
-    presets = [p for item in a.preset for p in item.split(",") if p]
+    from l2world.data.format import ShardedDataset
+    from l2world.data.spec import spec_of
+    from l2world.models.base import default_model_for
+    from l2world.train.config import build_run_config
+    model = a.model or default_model_for(spec_of(ShardedDataset(a.dataset).manifest,
+                                                 f"{a.dataset}/manifest.json"))
     overrides = list(a.set)
     for flag, key in ((a.max_steps, "max_steps"), (a.epochs, "epochs"), (a.threads, "threads")):
         if flag is not None:
             overrides.append(f"{key}={flag}")
     if a.compile:
         overrides.append("compile=true")
-    return build(TrainConfig, PRESETS, presets, overrides)
+    return build_run_config(model, _presets(a.preset), overrides)
 
 
 def _train(a):
@@ -45,7 +53,7 @@ def _evaluate(a):
     from l2world.eval.evaluate import evaluate
     for ds in a.dataset:
         path = evaluate(a.run, ds, a.out, batch_size=a.batch_size, checkpoint=a.checkpoint,
-                        device=a.device, progress=not a.no_progress)
+                        device=a.device, progress=not a.no_progress, restarts=a.restart)
         print(f"results: {path}")
 
 
@@ -92,15 +100,21 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--envs", type=int, help="maze, custom set: number of environments")
     g.add_argument("--traj-len", type=int, help="maze, custom set: steps per trajectory")
     g.add_argument("--frames", type=int, help="maze, custom set: total frames")
+    g.add_argument("--maze-size", type=int, help="maze, custom set: grid side N (odd, default 15)")
+    g.add_argument("--eval-seen-of", metavar="NAME", help="maze: the seen-env eval set of NAME")
+    g.add_argument("--eval-unseen-of", metavar="NAME", help="maze: the unseen eval set of NAME")
     g.set_defaults(func=_generate)
 
     t = sub.add_parser("train", help="train a world model on a dataset")
     t.add_argument("--dataset", required=True, metavar="DIR")
     t.add_argument("--out", required=True, metavar="RUN", help="run directory (resumes if it exists)")
+    t.add_argument("--model", help="registered world model (default: chosen from the "
+                   "dataset's observation kind: raw -> l2world-raw, latent -> l2world-image)")
     t.add_argument("--preset", nargs="+", default=["cartpole"],
                    help=f"stacked presets, later win: {', '.join(PRESETS)}")
     t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="override config fields (see TrainConfig)")
+                   help="override config fields: section.key or a bare key (sections data, "
+                   "model, optim, runtime; see train/config.py)")
     t.add_argument("--max-steps", type=int, help="optimizer steps budget")
     t.add_argument("--epochs", type=float, help="epochs budget (if max_steps is 0)")
     t.add_argument("--threads", type=int, help="torch threads")
@@ -114,6 +128,9 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--checkpoint", help="a checkpoint file other than RUN/ckpt.pt")
     e.add_argument("--batch-size", type=int, default=512, help="trajectories per batch")
     e.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    e.add_argument("--restart", nargs="*", type=int, default=[], metavar="W",
+                   help="horizon control: also predict with the state restarted W steps "
+                   "before each position t >= 101 (every 10th), metric <m>@w<W>")
     e.set_defaults(func=_evaluate)
 
     r = sub.add_parser("report", help="figures and tables from results files")
@@ -147,6 +164,10 @@ def parser() -> argparse.ArgumentParser:
 
     from l2world.theory.cli import add_parser as add_theory_parser
     add_theory_parser(sub)
+    from l2world.train.vae_cli import add_parser as add_vae_parsers
+    add_vae_parsers(sub)
+    from l2world.data.verify import add_parser as add_verify_parser
+    add_verify_parser(sub)
     from l2world.envs.maze.show import add_show_parser
     add_show_parser(sub)
 
@@ -160,7 +181,7 @@ def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
         args.func(args)
-    except (L2WorldError, ValueError, FileNotFoundError) as e:
+    except L2WorldError as e:
         print(f"l2world {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:

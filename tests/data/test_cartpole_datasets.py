@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 from l2world.data import cartpole
-from l2world.data.format import DatasetError, ShardedDataset
+from l2world.data.format import DatasetError, ShardedDataset, sha256_file
 from l2world.data.generate import generate_cartpole, load_env_table
-from l2world.envs.vector_cartpole import VectorCartPole
+from l2world.data.spec import cartpole_spec, spec_of
+from l2world.data.verify import verify_dataset
+from l2world.envs.cartpole.vector import VectorCartPole
 
 SCALE = 1 / 2000  # 4-envs: 16 trajectories per env
 
@@ -95,7 +97,7 @@ def test_refuses_a_different_dataset_in_the_same_dir(tmp_path):
 
 
 def test_unknown_name_lists_valid_ones():
-    with pytest.raises(ValueError, match="valid: 1-env, 4-envs"):
+    with pytest.raises(DatasetError, match="valid: 1-env, 4-envs"):
         cartpole.get_spec("5-envs")
 
 
@@ -105,11 +107,12 @@ def test_corrupt_truncated_and_nan_shards_are_named(tmp_path):
     data = bytearray(f.read_bytes())
     data[-5] ^= 0xFF
     f.write_bytes(bytes(data))
+    ShardedDataset(root).window(17)  # same size and header: only verify can tell
     with pytest.raises(DatasetError, match="shard-00001/obs.npy: checksum mismatch"):
-        ShardedDataset(root)
+        verify_dataset(root, progress=False)
     f.write_bytes(bytes(data[:1000]))
     with pytest.raises(DatasetError, match="shard-00001/obs.npy"):
-        ShardedDataset(root)
+        ShardedDataset(root).window(17)  # trajectory 17 lives in shard 1 (16 per shard)
     # NaN written consistently (checksum updated) is still caught
     root2 = _gen(tmp_path / "n")
     g = root2 / "shard-00000" / "reward.npy"
@@ -117,11 +120,25 @@ def test_corrupt_truncated_and_nan_shards_are_named(tmp_path):
     arr[0, 0] = np.nan
     np.save(g, arr)
     m = json.loads((root2 / "manifest.json").read_text())
-    from l2world.data.format import sha256_file
     m["shards"][0]["files"]["reward"]["sha256"] = sha256_file(g)
     (root2 / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(DatasetError, match="reward.npy: contains NaN"):
-        ShardedDataset(root2)
+        verify_dataset(root2, progress=False)
+
+
+def test_same_trajectories_whatever_the_shard_size(tmp_path):
+    a = ShardedDataset(_gen(tmp_path / "a", shard_traj=16))
+    b = ShardedDataset(_gen(tmp_path / "b", shard_traj=5))
+    assert len(a.shards) == 4 and len(b.shards) == 13
+    for key in a.keys:
+        np.testing.assert_array_equal(a.column(key), b.column(key), err_msg=key)
+
+
+def test_manifest_holds_the_spec(tmp_path):
+    m = ShardedDataset(_gen(tmp_path)).manifest
+    assert m["spec"] == json.loads(json.dumps(cartpole_spec().to_dict()))
+    assert spec_of(m) == cartpole_spec() and spec_of(m).step_keys == (
+        "obs", "action", "reset", "terminated")
 
 
 def test_scale_never_below_one_per_env_and_paper_counts():
@@ -142,5 +159,5 @@ def test_seen_and_unseen_env_sets(tmp_path):
     assert m["env_overlap_with_training_sets"] == {
         "1-env": 0, "4-envs": 0, "16-envs": 0, "8k-envs-scope1": 0, "8k-envs-scope12": 0}
     _, params = load_env_table(root)
-    from l2world.envs.scopes import in_scope
+    from l2world.envs.cartpole.scopes import in_scope
     assert in_scope(params, "scope2").all() and not in_scope(params, "scope1").any()

@@ -5,11 +5,18 @@ import numpy as np
 import pytest
 
 from l2world.data.format import DatasetError, ShardedDataset, shard_name
+from l2world.data import maze_sets
 from l2world.data.maze import generate_maze, get_spec, make_task
 from l2world.envs.maze.task import MazeTask
 
 # cpu-few-s at this scale: 4 trajectories x 100 steps, 2 shards
 TINY = {"scale": 0.004, "progress": False, "shard_frames": 200}
+
+
+@pytest.fixture
+def few_custom_checked(monkeypatch):
+    """Unseen sets checked against the first 32 custom envs, not 1024: the check's cost."""
+    monkeypatch.setattr(maze_sets, "CUSTOM_ENVS_CHECKED", 32)
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +28,7 @@ def test_round_trip(tiny):
     ds = ShardedDataset(tiny, kind="maze")
     assert len(ds) == 4 and len(ds.manifest["shards"]) == 2
     expect = {"frames": ((100, 32, 32, 3), np.uint8), "action": ((100,), np.uint8),
-              "reward": ((100,), np.float32), "pose": ((100, 3), np.float32),
+              "reward": ((100,), np.float32), "pose": ((100, 3), np.float64),
               "target": ((100,), np.int16), "collided": ((100,), np.bool_),
               "env_index": ((), np.int32), "noise": ((), np.float32)}
     for i in range(4):
@@ -69,24 +76,25 @@ def test_eval_sets():
     assert seen.env_source == "cpu-few-s" and unseen.unseen
 
 
-def test_unseen_disjoint(tmp_path):
+def test_unseen_disjoint(tmp_path, few_custom_checked):
     root = generate_maze("cpu-eval-unseen", tmp_path / "u", scale=0.01, progress=False)
     ds = ShardedDataset(root)
     overlap = ds.manifest["env_overlap_with_training_sets"]
-    assert set(overlap) == {"cpu-many-l", "cpu-many-s", "cpu-few-l", "cpu-few-s"}
+    assert set(overlap) == {"cpu-many-l", "cpu-many-s", "cpu-few-l", "cpu-few-s",
+                            "custom-n15[:32]"}
     assert not any(overlap.values())
     train = {make_task(0, "cpu-few-s", e).task_id for e in range(4)}
     assert not train & set(ds.column("task_id").tolist())
 
 
-def test_seen_eval_shares_training_tasks(tmp_path):
+def test_seen_eval_shares_training_tasks(tmp_path, few_custom_checked):
     root = generate_maze("eval-seen-cpu-few-s", tmp_path / "s", scale=0.02, progress=False)
     ds = ShardedDataset(root)
     assert ds.manifest["env_overlap_with_training_sets"]["cpu-few-s"] == 4
 
 
 def test_unknown_name_lists_valid():
-    with pytest.raises(ValueError, match="valid: .*maze-32k-l.*cpu-few-s"):
+    with pytest.raises(DatasetError, match="valid: .*maze-32k-l.*cpu-few-s"):
         generate_maze("nope", "/nonexistent")
-    with pytest.raises(ValueError):
+    with pytest.raises(DatasetError, match="--scale"):
         generate_maze("cpu-few-s", "/nonexistent", scale=0)

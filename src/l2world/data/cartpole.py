@@ -17,10 +17,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from l2world.data.format import DatasetError
 from l2world.envs.cartpole import CartPoleParams
-from l2world.envs.expert import behaviour_action, lqr_gains
-from l2world.envs.scopes import sample_params
-from l2world.envs.vector_cartpole import VectorCartPole
+from l2world.envs.cartpole.expert import expert_action, lqr_gains
+from l2world.envs.cartpole.scopes import sample_params
+from l2world.envs.cartpole.vector import VectorCartPole
 
 TRAJ_LEN = 200
 NOISE_RANGE = (0.3, 0.7)
@@ -58,7 +59,7 @@ SETS: dict[str, CartPoleSetSpec] = {s.name: s for s in [
 
 def get_spec(name: str) -> CartPoleSetSpec:
     if name not in SETS:
-        raise ValueError(f"unknown cart-pole dataset {name!r}; valid: {', '.join(SETS)}")
+        raise DatasetError(f"unknown cart-pole dataset {name!r}; valid: {', '.join(SETS)}")
     return SETS[name]
 
 
@@ -84,9 +85,28 @@ def overlap_with_training_sets(ids: np.ndarray, seed: int) -> dict[str, int]:
             for s in SETS.values() if s.split == "train"}
 
 
-def rollout(params: np.ndarray, noise: np.ndarray, rng: np.random.Generator,
-            traj_len: int = TRAJ_LEN, gains: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def _draws(rng, n: int, traj_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every random number of ``n`` trajectories, drawn up front: (initial and reset states
+    [N, T + 1, 4], u [N, T], r [N, T]). ``rng``: one Generator for all rows or one per row."""
+    def one(g, shape=()):
+        return (g.uniform(-0.05, 0.05, (*shape, traj_len + 1, 4)), g.random((*shape, traj_len)),
+                g.integers(0, 2, (*shape, traj_len)))
+    if isinstance(rng, np.random.Generator):
+        return one(rng, (n,))
+    if len(rng) != n:
+        raise ValueError(f"rng: need one Generator or {n}, got {len(rng)}")
+    states, u, r = zip(*(one(g) for g in rng))
+    return np.stack(states), np.stack(u), np.stack(r)
+
+
+def rollout(params: np.ndarray, noise: np.ndarray, rng, traj_len: int = TRAJ_LEN,
+            gains: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Collect one 200-step trajectory per row of ``params`` [N, 4] with the noisy expert.
+
+    ``rng`` is one Generator, or one per row: then row i draws only from ``rng[i]``, so a
+    trajectory does not depend on which others are collected with it. Each row's randomness
+    is drawn up front (``_draws``): the k-th episode starts from state k, and step t takes the
+    random action r[t] where u[t] < eps, else the expert's (``behaviour_action``'s rule).
 
     Returns obs [N, T, 4] f32, action [N, T] u8, reward [N, T] f32, reset [N, T] bool (obs_t
     starts an episode), terminated [N, T] bool (the step from obs_t ended the episode, so
@@ -94,8 +114,11 @@ def rollout(params: np.ndarray, noise: np.ndarray, rng: np.random.Generator,
     """
     n = params.shape[0]
     gains = lqr_gains(params) if gains is None else gains
+    states, u, r = _draws(rng, n, traj_len)
+    episode = np.zeros(n, np.int64)  # index into states of each row's current episode
     env = VectorCartPole(params)
-    obs = env.reset(rng)
+    env.set_state(states[:, 0])
+    obs = env.state.astype(np.float32)
     out = {
         "obs": np.empty((n, traj_len, 4), np.float32),
         "action": np.empty((n, traj_len), np.uint8),
@@ -104,32 +127,43 @@ def rollout(params: np.ndarray, noise: np.ndarray, rng: np.random.Generator,
         "terminated": np.empty((n, traj_len), bool),
     }
     starts = np.ones(n, bool)
+    rows = np.arange(n)
     for t in range(traj_len):
         out["obs"][:, t] = obs
         out["reset"][:, t] = starts
-        action = behaviour_action(obs, gains, noise, rng)
+        action = np.where(u[:, t] < noise, r[:, t], expert_action(obs, gains)).astype(np.int64)
         obs, reward, terminated = env.step(action)
         out["action"][:, t] = action
         out["reward"][:, t] = reward
         out["terminated"][:, t] = terminated
         if terminated.any():
-            obs = env.reset(rng, mask=terminated)
+            episode += terminated
+            state = env.state.copy()
+            state[terminated] = states[rows[terminated], episode[terminated]]
+            env.set_state(state)
+            obs = state.astype(np.float32)
         starts = terminated
     return out
 
 
-def generate_shard(spec: CartPoleSetSpec, seed: int, scale: float, shard: int,
-                   start: int, stop: int) -> dict[str, np.ndarray]:
-    """Trajectories [start, stop) of the set; depends only on (spec, seed, scale, shard)."""
+def trajectory_rng(spec: CartPoleSetSpec, seed: int, i: int) -> np.random.Generator:
+    """The generator of trajectory ``i`` of the set: all its randomness, whatever the shard."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, _name_key(spec.name),
+                                                                         i)))
+
+
+def generate_shard(name: str, seed: int, scale: float, start: int,
+                   stop: int) -> dict[str, np.ndarray]:
+    """Trajectories [start, stop) of set ``name``; trajectory i depends only on (set, seed, i)."""
+    spec = get_spec(name)
     table = env_table(spec, seed)
     env_index = np.arange(start, stop) % len(table)
-    rng = np.random.default_rng(
-        np.random.SeedSequence(seed, spawn_key=(1, _name_key(spec.name), shard)))
+    rngs = [trajectory_rng(spec, seed, i) for i in range(start, stop)]
     params = table[env_index]
-    noise = rng.uniform(*NOISE_RANGE, size=len(params))
+    noise = np.array([g.uniform(*NOISE_RANGE) for g in rngs])
     uniq, inverse = np.unique(env_index, return_inverse=True)
     gains = lqr_gains(table[uniq])[inverse]
-    data = rollout(params, noise, rng, gains=gains)
+    data = rollout(params, noise, rngs, gains=gains)
     data.update(
         env_index=env_index.astype(np.int32),
         env_id=env_ids(table)[env_index],

@@ -13,7 +13,8 @@ A dataset is a directory::
 
 Shards are written to a temporary folder and renamed into place, so a shard folder either is
 complete or does not exist; a killed run leaves only ``*.tmp*`` folders, which are redone.
-Readers memory-map the ``.npy`` files, so a training window never loads the whole set.
+Readers memory-map the ``.npy`` files lazily, so opening a set touches no shard and a training
+window never loads the whole set. ``l2world verify DIR`` (``data.verify``) checks every checksum.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import hashlib
 import json
 import os
 import shutil
+from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -144,23 +147,77 @@ def begin_dataset(root: Path, request: dict) -> bool:
     return False
 
 
+def open_npy(path: Path, meta: dict) -> np.ndarray:
+    """Memory-map one shard file after the checks that cost no read of its data.
+
+    Checked here: the file exists and is an ``.npy`` file whose header (shape, dtype, C order)
+    equals the manifest's ``meta`` and whose size is exactly header + data, so a truncated or
+    extended file is refused. Not checked here: the content (sha256) and finiteness of float
+    keys; generation computes the checksums, ``l2world verify DIR`` checks both."""
+    try:
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            read = {(1, 0): np.lib.format.read_array_header_1_0,
+                    (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+            if read is None:
+                raise ValueError(f"unsupported .npy version {version}")
+            shape, fortran, dtype = read(f)
+            offset = f.tell()
+            size = os.fstat(f.fileno()).st_size
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing shard file") from None
+    except (ValueError, OSError, EOFError) as e:
+        raise DatasetError(f"{path}: unreadable shard file ({e})") from None
+    if list(shape) != meta["shape"] or dtype.str != meta["dtype"] or fortran:
+        raise DatasetError(
+            f"{path}: shape/dtype {shape}/{dtype.str} differ from the manifest's "
+            f"{tuple(meta['shape'])}/{meta['dtype']}")
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if size != offset + nbytes:
+        raise DatasetError(f"{path}: {size} bytes, expected {offset + nbytes} (truncated or "
+                           "corrupt shard file)")
+    if nbytes == 0:  # mmap cannot map zero bytes
+        return np.empty(shape, dtype)
+    return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=tuple(shape))
+
+
+class _ShardArrays(Mapping):
+    """key -> memory-mapped array of one shard; a file is mapped when its key is first read."""
+
+    def __init__(self, ds: ShardedDataset, index: int):
+        self._ds, self._index = ds, index
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self._ds._array(self._index, key)
+
+    def __iter__(self):
+        return iter(self._ds.manifest["shards"][self._index]["files"])
+
+    def __len__(self) -> int:
+        return len(self._ds.manifest["shards"][self._index]["files"])
+
+
 @dataclass
 class _Shard:
     name: str
     start: int  # global index of its first trajectory
     n: int
-    arrays: dict  # key -> memory-mapped array
+    arrays: Mapping  # key -> memory-mapped array, mapped on first access
 
 
 class ShardedDataset:
-    """Read-only view of a complete dataset directory; arrays are memory-mapped.
+    """Read-only view of a complete dataset directory; arrays are memory-mapped lazily.
 
+    Opening reads ``manifest.json`` only: no shard file is opened, hashed or mapped until a
+    reader touches it, and then only the keys it reads (checked cheaply, see ``open_npy``). At
+    most ``max_open_shards`` shards stay mapped (least recently used are dropped), so a set of
+    32K shards stays far below Linux's default limit of 65,530 maps per process.
     Trajectory ``i`` (global index) lives in the shard whose range holds it. ``verify=True``
-    checks every file's sha256 against the manifest (and finiteness of float keys), naming the
-    first bad file.
+    runs the full check of ``l2world verify`` (sha256 and finiteness of every file) first.
     """
 
-    def __init__(self, root: str | Path, kind: str | None = None, verify: bool = True):
+    def __init__(self, root: str | Path, kind: str | None = None, verify: bool = False,
+                 max_open_shards: int = 256):
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no such dataset directory")
@@ -175,44 +232,44 @@ class ShardedDataset:
         if kind is not None and self.manifest.get("kind") != kind:
             raise DatasetError(
                 f"{self.root}: holds a {self.manifest.get('kind')!r} dataset, expected {kind!r}")
+        if verify:
+            from l2world.data.verify import verify_dataset
+            verify_dataset(self.root, progress=False)
+        self.max_open_shards = max(1, int(max_open_shards))
+        self._open: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
         self.shards: list[_Shard] = []
         start = 0
-        for entry in self.manifest["shards"]:
-            arrays = {}
-            for key, meta in entry["files"].items():
-                path = self.root / entry["name"] / f"{key}.npy"
-                if verify:
-                    self._verify_file(path, meta)
-                arrays[key] = self._open(path, meta)
-            self.shards.append(_Shard(entry["name"], start, entry["n_trajectories"], arrays))
+        for i, entry in enumerate(self.manifest["shards"]):
+            self.shards.append(_Shard(entry["name"], start, entry["n_trajectories"],
+                                      _ShardArrays(self, i)))
             start += entry["n_trajectories"]
         self.n_trajectories = start
         self._starts = np.array([s.start for s in self.shards], dtype=np.int64)
 
-    @staticmethod
-    def _verify_file(path: Path, meta: dict) -> None:
-        if not path.exists():
-            raise DatasetError(f"{path}: missing shard file")
-        if sha256_file(path) != meta["sha256"]:
-            raise DatasetError(f"{path}: checksum mismatch (corrupt or truncated shard file)")
+    def _array(self, index: int, key: str) -> np.ndarray:
+        arrays = self._open.pop(index, None)
+        if arrays is None:
+            arrays = {}
+            while len(self._open) >= self.max_open_shards:
+                self._open.popitem(last=False)  # unmapped once no caller holds its arrays
+        self._open[index] = arrays
+        if key not in arrays:
+            entry = self.manifest["shards"][index]
+            if key not in entry["files"]:
+                raise KeyError(f"{self.root / entry['name']}: no key {key!r}; "
+                               f"keys: {', '.join(entry['files'])}")
+            arrays[key] = open_npy(self.root / entry["name"] / f"{key}.npy",
+                                   entry["files"][key])
+        return arrays[key]
 
-    @staticmethod
-    def _open(path: Path, meta: dict) -> np.ndarray:
-        try:
-            arr = np.load(path, mmap_mode="r", allow_pickle=False)
-        except (ValueError, OSError, EOFError) as e:
-            raise DatasetError(f"{path}: unreadable shard file ({e})") from None
-        if list(arr.shape) != meta["shape"] or arr.dtype.str != meta["dtype"]:
-            raise DatasetError(
-                f"{path}: shape/dtype {arr.shape}/{arr.dtype.str} differ from the manifest's "
-                f"{tuple(meta['shape'])}/{meta['dtype']}")
-        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-            raise DatasetError(f"{path}: contains NaN or infinite values")
-        return arr
+    def __getstate__(self):  # picklable: maps are reopened on demand
+        state = self.__dict__.copy()
+        state["_open"] = OrderedDict()
+        return state
 
     @property
     def keys(self) -> list[str]:
-        return list(self.shards[0].arrays) if self.shards else []
+        return list(self.manifest["shards"][0]["files"]) if self.shards else []
 
     def __len__(self) -> int:
         return self.n_trajectories
@@ -238,5 +295,7 @@ class ShardedDataset:
         return out
 
     def column(self, key: str) -> np.ndarray:
-        """One key for all trajectories, concatenated (loads it; meant for per-trajectory keys)."""
-        return np.concatenate([np.asarray(s.arrays[key]) for s in self.shards])
+        """One key for all trajectories, concatenated (loads it; meant for per-trajectory keys).
+
+        Each shard's part is copied, so no more than ``max_open_shards`` maps stay open."""
+        return np.concatenate([np.array(s.arrays[key]) for s in self.shards])

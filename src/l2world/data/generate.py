@@ -1,35 +1,24 @@
-"""Parallel, deterministic, resumable dataset generation (``l2world generate``).
+"""Parallel, deterministic, resumable cart-pole generation (``l2world generate cartpole``).
 
-Shard ``k`` depends only on (dataset, seed, scale, k), so the bytes are identical whatever the
-number of workers. Finished shards are kept across runs; partial ones are redone.
+Trajectory ``i`` draws all its randomness from its own generator (seed, set, i), so the bytes
+are identical whatever the number of workers or the shard size. Finished shards are kept across
+runs; partial ones are redone (``data.pool``).
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from l2world import __version__
 from l2world.data import cartpole
-from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
-                                 finished_shard, read_json, write_json_atomic, write_shard)
+from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset, read_json,
+                                 write_json_atomic)
+from l2world.data.pool import write_shards
+from l2world.data.spec import cartpole_spec
 
 SHARD_TRAJ = 2048  # trajectories per shard: 410K steps, ~9 MB
-
-
-def _shard_ranges(n: int, size: int) -> list[tuple[int, int]]:
-    return [(s, min(s + size, n)) for s in range(0, n, size)]
-
-
-def _work(args) -> tuple[int, dict]:
-    root, name, seed, scale, shard, start, stop = args
-    spec = cartpole.get_spec(name)
-    arrays = cartpole.generate_shard(spec, seed, scale, shard, start, stop)
-    return shard, write_shard(Path(root), shard, arrays)
 
 
 def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
@@ -38,13 +27,14 @@ def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int 
     """Generate the named cart-pole set into ``out``; returns the directory."""
     spec = cartpole.get_spec(name)
     if not (scale > 0 and np.isfinite(scale)):
-        raise ValueError(f"--scale must be a positive number, got {scale}")
+        raise DatasetError(f"--scale must be a positive number, got {scale}")
     if workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise DatasetError(f"--workers must be >= 1, got {workers}")
     root = Path(out)
     info = cartpole.describe(spec, seed, scale)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "cartpole",
-               "name": name, "seed": seed, "scale": scale, "shard_traj": shard_traj}
+               "name": name, "seed": seed, "scale": scale, "shard_traj": shard_traj,
+               "seeding": "per-trajectory"}  # sets of the per-shard scheme are not resumed
     if begin_dataset(root, request):
         return root
 
@@ -59,25 +49,9 @@ def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int 
     if spec.unseen and any(overlap.values()):
         raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
 
-    ranges = _shard_ranges(info["n_trajectories"], shard_traj)
-    entries = {k: e for k in range(len(ranges)) if (e := finished_shard(root, k)) is not None}
-    todo = [(str(root), name, seed, scale, k, a, b)
-            for k, (a, b) in enumerate(ranges) if k not in entries]
-    t0 = time.perf_counter()
-    done_steps = sum(e["n_trajectories"] for e in entries.values()) * cartpole.TRAJ_LEN
-    bar = tqdm(total=info["n_steps"], initial=done_steps, unit="step", unit_scale=True,
-               desc=f"generate {name}", disable=not progress, dynamic_ncols=True)
-    with bar:
-        if workers == 1 or len(todo) <= 1:
-            results = map(_work, todo)
-            for k, entry in results:
-                entries[k] = entry
-                bar.update(entry["n_trajectories"] * cartpole.TRAJ_LEN)
-        else:
-            with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
-                for k, entry in pool.imap_unordered(_work, todo):
-                    entries[k] = entry
-                    bar.update(entry["n_trajectories"] * cartpole.TRAJ_LEN)
+    shards, seconds = write_shards(root, cartpole.generate_shard, (name, seed, scale),
+                                   info["n_trajectories"], shard_traj, cartpole.TRAJ_LEN,
+                                   workers, progress, desc=f"generate {name}")
     manifest = {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
@@ -88,8 +62,9 @@ def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int 
         "config": info,
         "envs_file": "envs.json",
         "env_overlap_with_training_sets": overlap,
-        "shards": [entries[k] for k in range(len(ranges))],
-        "generation_seconds": round(time.perf_counter() - t0, 3),
+        "spec": cartpole_spec().to_dict(),
+        "shards": shards,
+        "generation_seconds": round(seconds, 3),
         "workers": workers,
     }
     write_json_atomic(root / "manifest.json", manifest)
