@@ -82,12 +82,12 @@ def test_bench_model_skips_variants_projected_past_the_budget_with_a_reason():
     assert all(q["T"] == 17 for q in ratios)
 
 
-def test_projection_fits_the_growth_of_the_last_two_points():
-    assert _projected([], 100) is None
-    assert _projected([(10, 1.0)], 20)[0] == pytest.approx(4.0)  # one point: ~T^2
-    assert _projected([(10, 1.0), (20, 2.0)], 40)[0] == pytest.approx(4.0)  # fitted ~T^1
-    seconds, why = _projected([(10, 1.0), (20, 16.0)], 40)  # ~T^4, clamped to T^3
-    assert seconds == pytest.approx(128.0) and "T^3.0" in why
+def test_projection_scales_time_per_token_by_the_growth_of_the_last_two_points():
+    assert _projected([], 100, 100) is None
+    assert _projected([(10, 40, 1.0)], 20, 40)[0] == pytest.approx(2.0)  # one point: ~T^1
+    assert _projected([(10, 40, 1.0), (20, 40, 1.0)], 40, 80)[0] == pytest.approx(2.0)  # T^0
+    seconds, why = _projected([(10, 40, 1.0), (20, 40, 8.0)], 40, 40)  # ~T^3, clamped to T^2
+    assert seconds == pytest.approx(32.0) and "T^2.0" in why
 
 
 def test_bench_model_inference_state_is_flat_and_kv_cache_grows(tiny_model_bench):

@@ -108,17 +108,19 @@ def _train_fns(cfg: ModelBenchConfig) -> dict:
     return {name: train(f, attn if name == "softmax" else gsa) for name, f in forwards.items()}
 
 
-def _projected(history: list[tuple[int, float]], T: int) -> tuple[float, str] | None:
-    """Seconds per call at T from the measured (T, seconds) points: the exponent fitted to the
-    last two, clamped to [1, 3], or 2 (an O(T^2) guess) from one point."""
+def _projected(history: list[tuple[int, int, float]], T: int, tokens: int):
+    """(seconds, why) of one call at (T, tokens) from measured (T, tokens, seconds) points, or
+    None. Time per token is taken to grow as T^p: p fitted to the last two points and clamped to
+    [0, 2], or p = 1 (attention-like, the cautious guess) from one point."""
     if not history:
         return None
-    (t1, s1) = history[-1]
-    p = 2.0
+    t1, n1, s1 = history[-1]
+    p = 1.0
     if len(history) > 1:
-        (t0, s0) = history[-2]
-        p = min(3.0, max(1.0, math.log(s1 / s0) / math.log(t1 / t0)))
-    return s1 * (T / t1) ** p, f"from {s1:.3g} s at T={t1}, assuming time ~ T^{p:.1f}"
+        t0, n0, s0 = history[-2]
+        p = min(2.0, max(0.0, math.log((s1 / n1) / (s0 / n0)) / math.log(t1 / t0)))
+    return (s1 / n1 * (T / t1) ** p * tokens,
+            f"from {s1:.3g} s for {n1} tokens at T={t1}, assuming time per token ~ T^{p:.1f}")
 
 
 def bench_train(cfg: ModelBenchConfig) -> tuple[list[dict], list[dict]]:
@@ -135,7 +137,7 @@ def bench_train(cfg: ModelBenchConfig) -> tuple[list[dict], list[dict]]:
         x = torch.randn(B, T, cfg.d_model, generator=torch.Generator().manual_seed(T))
         active = []
         for name in (n for n in TRAIN_VARIANTS if n in fns):
-            guess = _projected(history[name], T)
+            guess = _projected(history[name], T, B * T)
             if guess is not None and guess[0] > cfg.max_seconds:
                 rows.append({"T": T, "batch_size": B, "variant": name, "skipped":
                              f"projected {guess[0]:.3g} s per call > max_seconds "
@@ -143,7 +145,7 @@ def bench_train(cfg: ModelBenchConfig) -> tuple[list[dict], list[dict]]:
                 continue
             torch.set_num_threads(max(cfg.threads))
             warm = _seconds(lambda: fns[name](x))  # allocator and thread pool warm-up
-            history[name].append((T, warm))
+            history[name].append((T, B * T, warm))
             active.append(name)
         samples = {(n, th): [] for n in active for th in cfg.threads}
         for r in range(cfg.repeats if active else 0):
