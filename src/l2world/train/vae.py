@@ -10,11 +10,9 @@ something else is refused.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
-import signal
 import time
 from pathlib import Path
 
@@ -26,12 +24,13 @@ from l2world import __version__
 from l2world.config import diff, to_dict
 from l2world.data.format import DatasetError, ShardedDataset, read_json, write_json_atomic
 from l2world.data.spec import spec_of
-from l2world.errors import L2WorldError
 from l2world.models.vae import VAE, frames_to_input, n_params, psnr, vae_loss
+from l2world.train.run import RunError, manifest_digest, resolve_device, save_atomic
+from l2world.train.trainer import _StopFlag, lr_at, truncate_log  # lr_at reads lr, lr_final, warmup_steps
 from l2world.train.vae_config import RUNTIME_KEYS, VAETrainConfig
 
 
-class VAERunError(L2WorldError):
+class VAERunError(RunError):
     """A train-vae run dir that cannot be (re)used as asked, or a run that diverged."""
 
 
@@ -77,13 +76,6 @@ class FrameSource:
         return self.read(rng.choice(self.train, n), rng.integers(0, self.traj_len, n))
 
 
-def lr_at(cfg: VAETrainConfig, step: int, total: int) -> float:
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    progress = min(1.0, (step - cfg.warmup_steps) / max(1, total - cfg.warmup_steps))
-    return cfg.lr_final + (cfg.lr - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * progress))
-
-
 def kl_weight_at(cfg: VAETrainConfig, step: int) -> float:
     if cfg.kl_warmup_steps == 0:
         return cfg.kl_weight
@@ -96,19 +88,9 @@ def total_steps(cfg: VAETrainConfig, n_train_frames: int) -> int:
     return max(1, math.ceil(cfg.epochs * n_train_frames / cfg.batch_size))
 
 
-def save_atomic(obj, path: Path) -> None:
-    """torch.save to a temp file, fsync, then rename: a crash leaves the old file or the new."""
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def prepare_run(out: Path, cfg: VAETrainConfig, ds: ShardedDataset) -> dict:
     """Create the run dir, or check that an existing one is this same run (then it resumes)."""
-    digest = hashlib.sha256((ds.root / "manifest.json").read_bytes()).hexdigest()
+    digest = manifest_digest(ds.root)
     meta = {"l2world_version": __version__, "stage": "train-vae", "train_vae": to_dict(cfg),
             "model": cfg.model_config().to_dict(),
             "dataset": {"path": str(ds.root.resolve()), "name": ds.manifest.get("name"),
@@ -134,51 +116,6 @@ def prepare_run(out: Path, cfg: VAETrainConfig, ds: ShardedDataset) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(cpath, meta)
     return meta
-
-
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
-        dev = torch.device(name)
-    except RuntimeError:
-        raise VAERunError(f"device {name!r} is not a torch device (auto, cpu, cuda, cuda:N)") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise VAERunError(f"device {name!r} asked for, but torch sees no CUDA device")
-    return dev
-
-
-class _StopFlag:
-    """SIGINT/SIGTERM ask the loop to checkpoint and stop at the end of the current step."""
-
-    def __init__(self):
-        self.set, self._old = False, {}
-
-    def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread
-                pass
-        return self
-
-    def _handle(self, *_):
-        self.set = True
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Keep the rows of steps <= ``step`` (the checkpoint's): a resumed run logs no row twice."""
-    if not path.exists():
-        return
-    rows = [l for l in path.read_text().splitlines() if l.strip()]
-    keep = [l for l in rows if json.loads(l)["step"] <= step]
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text("".join(l + "\n" for l in keep))
-    os.replace(tmp, path)
 
 
 def _to_input(frames: np.ndarray, device: torch.device, channels_last: bool) -> torch.Tensor:
@@ -233,7 +170,7 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
     prepare_run(out, cfg, ds)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    device = _device(cfg.device)
+    device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     vae = VAE(cfg.model_config()).to(device)
     if cfg.channels_last:
@@ -252,7 +189,7 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
         if device.type == "cuda" and ckpt.get("cuda_rng") is not None:
             torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
         step = ckpt["step"]
-    _truncate_metrics(mpath, step if ckpt_path.exists() else -1)
+    truncate_log(mpath, step if ckpt_path.exists() else -1)
 
     def checkpoint():
         save_atomic({"model": vae.state_dict(), "optimizer": opt.state_dict(), "step": step,
@@ -296,7 +233,7 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
             bar.update(1)
             row = {}
             if step % cfg.log_every == 0 or step == total:
-                row.update(loss=float(loss), mse=parts["mse"], kl=parts["kl"],
+                row.update(loss=float(loss.detach()), mse=parts["mse"], kl=parts["kl"],
                            kl_weight=kl_weight_at(cfg, step - 1), lr=opt.param_groups[0]["lr"],
                            grad_norm=float(grad_norm), data_s=round(data_s, 4),
                            step_s=round(step_s, 4),
