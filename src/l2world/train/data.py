@@ -1,66 +1,225 @@
-"""Training batches from a memory-mapped dataset, in a resumable, seeded order."""
+"""Training batches from a memory-mapped dataset, in a seeded order that is a pure function of
+the step: batch ``s`` depends only on (seed, s), so a resumed run needs nothing but its step.
+
+``BatchLoader(workers=W > 0)`` computes the same batches in W spawned worker processes, each
+holding its own lazily mapped view of the dataset, ``W * prefetch`` steps ahead of the trainer.
+Workers run one numpy/BLAS thread each and never import torch; they ignore Ctrl-C (the trainer
+handles it and shuts them down) and exit on their own if the trainer dies.
+"""
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
+import time
+import traceback
+from contextlib import contextmanager
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 
 from l2world.data.format import ShardedDataset
+from l2world.errors import L2WorldError
 
-STEP_KEYS = ("obs", "action", "reset", "terminated")
+if TYPE_CHECKING:
+    import torch
+
+ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                               "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS")}
 
 
 def gather(ds: ShardedDataset, idx: np.ndarray, start: np.ndarray | None, length: int,
-           keys=STEP_KEYS) -> dict[str, np.ndarray]:
+           keys) -> dict[str, np.ndarray]:
     """Rows ``idx`` (global trajectory indices), steps [start, start + length), for ``keys``.
 
-    Reads only those rows from each shard's memory map."""
+    Per-step keys ([N, T, ...]) are cut to the window on the memory map, so only ``length``
+    steps of each row are read; per-trajectory keys ([N]) are kept."""
     out = {k: [None] * len(idx) for k in keys}
     shard_of = np.searchsorted(ds._starts, idx, side="right") - 1
     for s in np.unique(shard_of):
         sel = np.nonzero(shard_of == s)[0]
         shard = ds.shards[s]
         local = idx[sel] - shard.start
-        order = np.argsort(local)  # memmap fancy indexing reads faster in order
         for k in keys:
-            rows = shard.arrays[k][local[order]]
-            for j, r in zip(sel[order], rows):
-                out[k][j] = r
-    if start is None:
-        return {k: np.stack(v) for k, v in out.items()}
-    return {k: np.stack([r[a:a + length] for r, a in zip(v, start)]) for k, v in out.items()}
+            arr = shard.arrays[k]
+            for j, row in zip(sel, local):
+                if start is None or arr.ndim < 2:
+                    out[k][j] = arr[row]
+                else:
+                    out[k][j] = arr[row, start[j]:start[j] + length]
+    return {k: np.stack(v) for k, v in out.items()}
 
 
-class BatchOrder:
-    """Epoch-wise shuffled trajectory order; ``state()`` / ``load()`` make it resumable."""
+def batch_indices(n: int, batch_size: int, seed: int, step: int) -> np.ndarray:
+    """Trajectory indices of batch ``step``: consecutive slices of epoch-wise permutations."""
+    pos = np.arange(step * batch_size, (step + 1) * batch_size, dtype=np.int64)
+    epochs = pos // n
+    out = np.empty_like(pos)
+    for e in np.unique(epochs):
+        sel = epochs == e
+        out[sel] = np.random.default_rng([seed, int(e)]).permutation(n)[pos[sel] % n]
+    return out
 
-    def __init__(self, n: int, batch_size: int, seed: int):
-        self.n, self.batch_size, self.seed = n, batch_size, seed
-        self.epoch, self.pos = 0, 0
-        self._perm = self._permutation(0)
 
-    def _permutation(self, epoch: int) -> np.ndarray:
-        return np.random.default_rng([self.seed, epoch]).permutation(self.n)
+class BatchLoader:
+    """``get(step) -> (batch, wait_s)``: windows of ``seq_len`` steps of ``keys`` for batch
+    ``step`` (numpy arrays, [B, L, ...] or [B] for per-trajectory keys; uint8 frames stay
+    uint8), and the seconds the caller waited for them. Window starts are uniform in
+    [0, traj_len - seq_len]. ``workers > 0``: batches come from worker processes, prefetched
+    ``workers * prefetch`` steps ahead, identical to ``make(step)``. Use as a context manager
+    (or call ``close``) so the workers are shut down on exit, error or Ctrl-C."""
 
-    def next(self) -> np.ndarray:
-        idx = []
-        while len(idx) < self.batch_size:
-            if self.pos >= self.n:
-                self.epoch, self.pos = self.epoch + 1, 0
-                self._perm = self._permutation(self.epoch)
-            take = self._perm[self.pos:self.pos + self.batch_size - len(idx)]
-            idx.extend(take.tolist())
-            self.pos += len(take)
-        return np.array(idx, dtype=np.int64)
+    def __init__(self, ds: ShardedDataset, keys, batch_size: int, seq_len: int, traj_len: int,
+                 seed: int, workers: int = 0, prefetch: int = 2):
+        if workers < 0 or prefetch < 1:
+            raise L2WorldError(f"loader: workers must be >= 0 and prefetch >= 1, got "
+                               f"{workers} and {prefetch}")
+        self.ds, self.keys = ds, tuple(keys)
+        self.batch_size, self.seq_len, self.traj_len, self.seed = batch_size, seq_len, traj_len, seed
+        self.workers, self.prefetch = workers, prefetch
+        self._procs: list = []
 
-    def state(self) -> dict:
-        return {"epoch": self.epoch, "pos": self.pos}
+    def epoch_of(self, step: int) -> float:
+        return step * self.batch_size / len(self.ds)
 
-    def load(self, state: dict) -> None:
-        self.epoch, self.pos = state["epoch"], state["pos"]
-        self._perm = self._permutation(self.epoch)
+    def make(self, step: int) -> dict[str, np.ndarray]:
+        idx = batch_indices(len(self.ds), self.batch_size, self.seed, step)
+        starts = None
+        if self.seq_len < self.traj_len:
+            rng = np.random.default_rng([self.seed, 7, step])
+            starts = rng.integers(0, self.traj_len - self.seq_len + 1, len(idx))
+        return gather(self.ds, idx, starts, self.seq_len, self.keys)
+
+    def get(self, step: int) -> tuple[dict[str, np.ndarray], float]:
+        t0 = time.perf_counter()
+        batch = self.make(step) if self.workers == 0 else self._from_workers(step)
+        return batch, time.perf_counter() - t0
+
+    @property
+    def worker_pids(self) -> list[int]:
+        return [p.pid for p in self._procs]
+
+    def _start(self) -> None:
+        ctx = mp.get_context("spawn")
+        self._tasks, self._results = ctx.Queue(), ctx.Queue()
+        self._asked: set[int] = set()  # steps sent to workers and not yet answered
+        self._ready: dict[int, dict] = {}
+        args = (str(self.ds.root), self.keys, self.batch_size, self.seq_len, self.traj_len,
+                self.seed, os.getpid())
+        with _environ(ONE_THREAD):  # a spawned child reads its thread counts at start
+            for _ in range(self.workers):
+                p = ctx.Process(target=_worker, args=(args, self._tasks, self._results),
+                                daemon=True)
+                p.start()
+                self._procs.append(p)
+
+    def _from_workers(self, step: int) -> dict[str, np.ndarray]:
+        if not self._procs:
+            self._start()
+        for s in range(step, step + self.workers * self.prefetch):
+            if s not in self._asked and s not in self._ready:
+                self._tasks.put(s)
+                self._asked.add(s)
+        while step not in self._ready:
+            try:
+                s, ok, payload = self._results.get(timeout=1.0)
+            except queue.Empty:
+                if dead := [p.pid for p in self._procs if not p.is_alive()]:
+                    raise RuntimeError(f"loader worker(s) {dead} died while step {step} "
+                                       "was pending") from None
+                continue
+            self._asked.discard(s)
+            if not ok:
+                raise payload if isinstance(payload, L2WorldError) else RuntimeError(
+                    f"loader worker failed on step {s}:\n{payload}")
+            if s >= step:
+                self._ready[s] = payload
+        for s in [s for s in self._ready if s < step]:
+            del self._ready[s]
+        return self._ready.pop(step)
+
+    def close(self) -> None:
+        """Stop and reap every worker (terminated after a short grace); idempotent."""
+        procs, self._procs = self._procs, []
+        if not procs:
+            return
+        for _ in procs:
+            self._tasks.put(None)
+        deadline = time.monotonic() + 5.0
+        for p in procs:
+            p.join(max(0.0, deadline - time.monotonic()))
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join()
+        for q in (self._tasks, self._results):
+            q.cancel_join_thread()
+            q.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: nothing left to clean up with
+            pass
+
+
+@contextmanager
+def _environ(values: dict[str, str]):
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _worker(args, tasks, results) -> None:
+    """A loader worker: answers step numbers with (step, True, batch) or (step, False, error)
+    until it reads None, or its parent is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the trainer's to handle
+    results.cancel_join_thread()  # exit without flushing batches nobody will read
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    root, keys, batch_size, seq_len, traj_len, seed, parent = args
+    loader = BatchLoader(ShardedDataset(root), keys, batch_size, seq_len, traj_len, seed)
+    while True:
+        try:
+            step = tasks.get(timeout=2.0)
+        except queue.Empty:
+            if os.getppid() != parent:
+                return
+            continue
+        if step is None:
+            return
+        try:
+            results.put((step, True, loader.make(step)))
+        except L2WorldError as e:
+            results.put((step, False, e))
+        except Exception:
+            results.put((step, False, traceback.format_exc()))
 
 
 def to_tensors(batch: dict[str, np.ndarray], device=None) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device, non_blocking=True)
-            for k, v in batch.items()}
+    """numpy -> torch on ``device``; uint8 frames stay uint8 (the model converts on the device)."""
+    import torch
+    out = {}
+    for k, v in batch.items():
+        if v.dtype.kind in "US":  # strings (task ids) stay numpy
+            out[k] = v
+            continue
+        out[k] = torch.from_numpy(np.ascontiguousarray(v)).to(device, non_blocking=True)
+    return out
