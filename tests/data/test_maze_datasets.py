@@ -98,3 +98,51 @@ def test_unknown_name_lists_valid():
         generate_maze("nope", "/nonexistent")
     with pytest.raises(DatasetError, match="--scale"):
         generate_maze("cpu-few-s", "/nonexistent", scale=0)
+
+
+def _tasks(root) -> list[MazeTask]:
+    rows = json.loads((root / "tasks.json").read_text())["tasks"]
+    return [MazeTask.from_dict({k: v for k, v in t.items() if k != "index"}) for t in rows]
+
+
+def test_stored_poses_follow_the_dynamics(tiny):
+    from l2world.envs.maze.dynamics import ACTIONS, DynamicsConfig, step_pose
+    ds, tasks, cfg = ShardedDataset(tiny), _tasks(tiny), DynamicsConfig()
+    for i in range(len(ds)):
+        w = ds.window(i, keys=["pose", "action", "env_index", "collided"])
+        task = tasks[int(w["env_index"])]
+        grid = task.grid_array()
+        for t in range(len(w["action"]) - 1):
+            turn, speed = ACTIONS[int(w["action"][t])]
+            nxt, impact = step_pose(grid, task.cell_size, tuple(w["pose"][t]), turn, speed, cfg)
+            assert nxt == tuple(w["pose"][t + 1]), (i, t)  # float64 poses: exact
+            assert (impact > 0) == w["collided"][t]
+        assert len(np.unique(w["action"])) > 3  # the oracle and the noise both act
+
+
+def test_stored_frames_equal_a_fresh_render_of_their_pose(tiny):
+    from l2world.envs.maze.render import render_frames
+    from l2world.envs.maze.textures import make_textures
+    ds, tasks, textures = ShardedDataset(tiny), _tasks(tiny), make_textures(96, 64)
+    for i in range(len(ds)):
+        w = ds.window(i, keys=["frames", "pose", "env_index"])
+        fresh = render_frames(tasks[int(w["env_index"])], textures, w["pose"], 32)
+        np.testing.assert_array_equal(fresh, w["frames"])
+    wrong = render_frames(tasks[(int(w["env_index"]) + 1) % 4], textures, w["pose"], 32)
+    assert not np.array_equal(wrong, w["frames"])  # the check can tell mazes apart
+
+
+def test_same_trajectories_whatever_the_shard_size(tiny, tmp_path):
+    other = ShardedDataset(generate_maze("cpu-few-s", tmp_path / "s", **{**TINY,
+                                                                       "shard_frames": 100}))
+    ds = ShardedDataset(tiny)
+    assert len(other.shards) == 4 != len(ds.shards)
+    for key in ds.keys:
+        np.testing.assert_array_equal(ds.column(key), other.column(key), err_msg=key)
+
+
+def test_manifest_holds_the_spec(tiny):
+    from l2world.data.spec import maze_spec, spec_of
+    m = ShardedDataset(tiny).manifest
+    assert spec_of(m) == maze_spec(32) and m["spec"] == json.loads(json.dumps(
+        maze_spec(32).to_dict()))
