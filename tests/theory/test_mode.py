@@ -315,7 +315,8 @@ def test_seeds_train_each_env_count_and_aggregate_over_seeds(tmp_path):
     lams = [s["models"][n]["diagnosis"]["unseen"]["lambda"] for n in ("gsa-E16", "gsa-E16-s1")]
     assert r["lambda_seeds"] == lams and r["seeds"] == [0, 1]
     half = stats.t.ppf(0.975, 1) * np.std(lams, ddof=1) / np.sqrt(2)
-    assert r["lambda_ci_seeds"] == pytest.approx([np.mean(lams) - half, np.mean(lams) + half])
+    assert r["lambda_ci_seeds"] == pytest.approx(np.clip(
+        [np.mean(lams) - half, np.mean(lams) + half], 0, 1).tolist())
     assert (tmp_path / "mode_vs_envs.png").is_file()
     assert "lambda per seed" in (tmp_path / "report.md").read_text()
     with pytest.raises(ConfigError, match="seeds"):

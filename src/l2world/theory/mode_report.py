@@ -4,8 +4,8 @@
 ``report.md``.
 
 Over seeds (``over_seeds``), per |E| and split: the lambdas and verdicts of the seeds, their
-mean and a 95% t-interval over seeds (n - 1 degrees of freedom; none for one seed), and the
-mean distances. The per-model lambda CI (``theory.mode.diagnose``) is a bootstrap over eval
+mean and a 95% t-interval over seeds (n - 1 degrees of freedom, clipped to [0, 1]; none for one
+seed), and the mean distances. The per-model lambda CI (``theory.mode.diagnose``) is a bootstrap over eval
 envs; the seed interval is the spread of training, which that CI does not cover.
 """
 
@@ -48,7 +48,8 @@ def over_seeds(summary: dict) -> dict:
         for e in splits.values():
             dists = e.pop("_dist")
             e["lambda"] = float(np.mean(e["lambda_seeds"]))
-            e["lambda_ci_seeds"] = seed_interval(e["lambda_seeds"])
+            ci = seed_interval(e["lambda_seeds"])     # lambda lives in [0, 1]
+            e["lambda_ci_seeds"] = None if ci is None else np.clip(ci, 0, 1).tolist()
             e["distance"] = {k: float(np.mean([x[k] for x in dists])) for k in dists[0]}
     return out
 
@@ -143,6 +144,9 @@ def plot_vs_envs(summary: dict, path: Path) -> Path | None:
         ax.set(xscale="log", xlabel="|E| (training envs)", ylabel=f"TV at t in [{last[0]}, "
                f"{last[1]})", title=f"{sp} envs, end of context")
         ax.legend(fontsize=7)
+    for ax in axes:
+        ax.set_xticks(E, [str(e) for e in E])
+        ax.minorticks_off()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
