@@ -193,3 +193,22 @@ def test_chunk_refuses_positive_gates(where):
     g[where] = 0.0  # the boundary of the contract is accepted
     torch.testing.assert_close(gsa_chunk(q, k, v, s, g, initial_state=h0)[0],
                                gsa_naive(q, k, v, s, g, initial_state=h0)[0])
+
+
+def test_layer_bad_values_are_model_errors():
+    """The layer's bad values are user input (ModelError: L2WorldError and ValueError), the op's
+    tensor contracts above are a caller's bug (plain ValueError: the CLI shows a traceback)."""
+    from l2world.errors import L2WorldError
+    from l2world.models.base import ModelError
+    from l2world.models.gsa import GatedSlotAttention
+
+    with pytest.raises(ModelError, match="d_model=10 must be divisible by n_heads=4"):
+        GatedSlotAttention(d_model=10, n_heads=4, n_slots=2)
+    layer = GatedSlotAttention(d_model=8, n_heads=2, n_slots=2)
+    with pytest.raises(ModelError, match="'fast'") as err:
+        layer(torch.zeros(1, 3, 8), mode="fast")
+    assert isinstance(err.value, ValueError) and isinstance(err.value, L2WorldError)
+    q, k, v, s, g, _ = make_inputs(1, 5, 2, 3, 4, 5)
+    with pytest.raises(ValueError) as err:
+        gsa_chunk(q, k, v, s, g.abs() + 1)
+    assert not isinstance(err.value, L2WorldError)

@@ -13,6 +13,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from l2world.models.base import ModelError
 from l2world.models.ops import gsa_chunk, gsa_naive, gsa_step
 from l2world.models.ops.gsa.naive import State
 
@@ -36,7 +37,7 @@ class GatedSlotAttention(nn.Module):
     ):
         super().__init__()
         if d_model % n_heads:
-            raise ValueError(f"d_model={d_model} must be divisible by n_heads={n_heads}")
+            raise ModelError(f"d_model={d_model} must be divisible by n_heads={n_heads}")
         self.d_model, self.n_heads, self.n_slots = d_model, n_heads, n_slots
         self.head_dim = d_model // n_heads
         self.gate_logit_normalizer = gate_logit_normalizer
@@ -73,7 +74,7 @@ class GatedSlotAttention(nn.Module):
     ) -> tuple[torch.Tensor, State]:
         """x [B, T, D], state from a previous segment or None -> (y [B, T, D], final state)."""
         if mode not in _MODES:
-            raise ValueError(f"unknown mode {mode!r}; valid modes: {', '.join(_MODES)}")
+            raise ModelError(f"unknown mode {mode!r}; valid modes: {', '.join(_MODES)}")
         q, k, v, s, g = self._inputs(x)
         if mode == "chunk":
             o, state = gsa_chunk(q, k, v, s, g, initial_state=state, output_final_state=True,
