@@ -17,7 +17,8 @@ def _mode(a: argparse.Namespace) -> None:
     command = "l2world " + " ".join(shlex.quote(x) for x in sys.argv[1:]) if sys.argv[1:] \
         else f"l2world theory mode --out {a.out} --preset {a.preset}"
     s = run_mode(Path(a.out), cfg, [Path(r) for r in a.run or ()], command=command)
-    lams = "; ".join(f"|E|={e} {sp} lambda={r['lambda']:.2f} ({', '.join(r['verdicts'])})"
+    lams = "; ".join(f"|E|={e} {sp} lambda={r['lambda']:.2f} "
+                     f"d(prior)={r['distance']['prior']:.3f} ({', '.join(r['verdicts'])})"
                      for e, d in s["by_envs"].items() for sp, r in d.items())
     print(f"theory mode: {len(s['models'])} models in {s['seconds']:.1f} s; {lams}; "
           f"report: {Path(a.out) / 'report.md'}")
