@@ -152,3 +152,19 @@ def test_ctrl_c_shuts_workers_down(tmp_path):
 def test_to_tensors_keeps_uint8(small):
     b = to_tensors(BatchLoader(small, ["frames", "traj"], 4, 8, 50, seed=0).make(0))
     assert str(b["frames"].dtype) == "torch.uint8" and tuple(b["frames"].shape) == (4, 8, 4, 4, 3)
+
+
+def test_a_nan_read_is_named(tmp_path):
+    root = tmp_path / "d"
+    root.mkdir()
+    obs = np.zeros((2, 30, 3), np.float32)
+    obs[1, 20, 2] = np.nan
+    shards = [write_shard(root, 0, {"obs": obs})]
+    (root / "manifest.json").write_text(json.dumps({"format": FORMAT, "kind": "test",
+                                                    "shards": shards}))
+    ds = ShardedDataset(root)
+    assert gather(ds, np.array([1]), np.array([0]), 20, ["obs"])["obs"].shape == (1, 20, 3)
+    with pytest.raises(DatasetError, match="shard-00000/obs.npy: contains NaN"):
+        gather(ds, np.array([0, 1]), np.array([0, 10]), 20, ["obs"])
+    with pytest.raises(DatasetError, match="shard-00000/obs.npy: contains NaN"):
+        ds.window(1)

@@ -152,8 +152,9 @@ def open_npy(path: Path, meta: dict) -> np.ndarray:
 
     Checked here: the file exists and is an ``.npy`` file whose header (shape, dtype, C order)
     equals the manifest's ``meta`` and whose size is exactly header + data, so a truncated or
-    extended file is refused. Not checked here: the content (sha256) and finiteness of float
-    keys; generation computes the checksums, ``l2world verify DIR`` checks both."""
+    extended file is refused. Not checked here: the content (sha256), which generation computes
+    and ``l2world verify DIR`` checks, and finiteness, which readers check on the values they
+    read (``window``, ``train.data.gather``) and ``verify`` on every value."""
     try:
         with open(path, "rb") as f:
             version = np.lib.format.read_magic(f)
@@ -179,6 +180,13 @@ def open_npy(path: Path, meta: dict) -> np.ndarray:
     if nbytes == 0:  # mmap cannot map zero bytes
         return np.empty(shape, dtype)
     return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=tuple(shape))
+
+
+def require_finite(values: np.ndarray, path: Path) -> np.ndarray:
+    """``values`` (read from ``path``) unchanged, or a DatasetError if a float is NaN or inf."""
+    if values.dtype.kind == "f" and not np.isfinite(values).all():
+        raise DatasetError(f"{path}: contains NaN or infinite values")
+    return values
 
 
 class _ShardArrays(Mapping):
@@ -262,6 +270,9 @@ class ShardedDataset:
                                    entry["files"][key])
         return arrays[key]
 
+    def path(self, shard: _Shard, key: str) -> Path:
+        return self.root / shard.name / f"{key}.npy"
+
     def __getstate__(self):  # picklable: maps are reopened on demand
         state = self.__dict__.copy()
         state["_open"] = OrderedDict()
@@ -282,7 +293,8 @@ class ShardedDataset:
 
     def window(self, i: int, start: int = 0, length: int | None = None,
                keys: list[str] | None = None) -> dict[str, np.ndarray]:
-        """Trajectory i, steps [start, start+length), as in-memory copies; reads only that slice."""
+        """Trajectory i, steps [start, start+length), as in-memory copies; reads only that slice
+        and checks that its floats are finite."""
         shard, j = self.locate(i)
         out = {}
         for key in keys or self.keys:
@@ -292,6 +304,7 @@ class ShardedDataset:
                 out[key] = np.array(arr[j, start:stop])
             else:
                 out[key] = np.array(arr[j])
+            require_finite(out[key], self.path(shard, key))
         return out
 
     def column(self, key: str) -> np.ndarray:

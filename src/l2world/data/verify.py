@@ -13,17 +13,16 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from l2world.data.format import DatasetError, ShardedDataset, open_npy, sha256_file
+from l2world.data.format import (DatasetError, ShardedDataset, open_npy, require_finite,
+                                 sha256_file)
 
 ROWS_PER_CHECK = 64  # trajectories read at once by the finiteness check: bounded memory
 
 
 def _check_finite(path: Path, arr: np.ndarray) -> None:
-    if arr.dtype.kind != "f":
-        return
-    for a in range(0, max(len(arr), 1), ROWS_PER_CHECK):
-        if not np.isfinite(arr[a:a + ROWS_PER_CHECK]).all():
-            raise DatasetError(f"{path}: contains NaN or infinite values")
+    if arr.dtype.kind == "f":
+        for a in range(0, max(len(arr), 1), ROWS_PER_CHECK):
+            require_finite(arr[a:a + ROWS_PER_CHECK], path)
 
 
 def verify_dataset(root: str | Path, progress: bool = True) -> dict:

@@ -85,7 +85,6 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
         print(f"note: {dataset} is a training set ({ds.manifest['name']}), evaluating anyway")
     name, train_set, ds_name = run.name, meta["dataset"]["name"], ds.manifest["name"]
     train_ids = set(read_json(run / "train_envs.json")["ids"])
-    out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}__{ds_name}.csv.gz"
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     t0 = time.perf_counter()
@@ -105,6 +104,7 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
             if len(pos):
                 results += [(f"{m}@w{w}", v, pos)
                             for m, v in restart_errors(model, x, w, pos).items()]
+        out.mkdir(parents=True, exist_ok=True)  # after the first read: a bad set makes no dir
         for metric, err, pos in results:
             ok = ~np.isnan(err)
             grid = lambda v: np.broadcast_to(v, err.shape)[ok]  # noqa: E731

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from l2world.data.format import ShardedDataset
+from l2world.data.format import ShardedDataset, require_finite
 from l2world.errors import L2WorldError
 
 if TYPE_CHECKING:
@@ -36,7 +36,8 @@ def gather(ds: ShardedDataset, idx: np.ndarray, start: np.ndarray | None, length
     """Rows ``idx`` (global trajectory indices), steps [start, start + length), for ``keys``.
 
     Per-step keys ([N, T, ...]) are cut to the window on the memory map, so only ``length``
-    steps of each row are read; per-trajectory keys ([N]) are kept."""
+    steps of each row are read; per-trajectory keys ([N]) are kept. Floats read are checked
+    finite (a DatasetError names the file)."""
     out = {k: [None] * len(idx) for k in keys}
     shard_of = np.searchsorted(ds._starts, idx, side="right") - 1
     for s in np.unique(shard_of):
@@ -50,6 +51,7 @@ def gather(ds: ShardedDataset, idx: np.ndarray, start: np.ndarray | None, length
                     out[k][j] = arr[row]
                 else:
                     out[k][j] = arr[row, start[j]:start[j] + length]
+                require_finite(out[k][j], ds.path(shard, k))
     return {k: np.stack(v) for k, v in out.items()}
 
 
