@@ -1,6 +1,8 @@
 """Theorem 1 (paper Sec. 3.3, appendix A) on random discrete MDPs: environment families,
 ideal ER / EL learners, the theorem's bounds and sweeps over |E|, |S||A|, diversity and
-in-weights error (docs/theory.md). Stack: mdp -> learners -> bounds -> sweeps -> plots, cli."""
+in-weights error (docs/theory.md). Stack: mdp -> learners -> bounds -> sweeps -> plots, cli;
+bounds -> exact (exact two-env errors, the counter-examples to the ER bound); trained models
+against the ideal learners: mode -> mode_report, mode_cli (docs/theory-mode.md)."""
 
 from l2world.theory.bounds import (Constants, best_match, crossing, el_bound, el_min_t,
                                    er_bound, family_constants, violations)
