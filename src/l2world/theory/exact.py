@@ -196,9 +196,13 @@ def _plot(curves: dict, path: str) -> None:
 
 
 if __name__ == "__main__":
-    import sys
+    import argparse
 
-    t = np.unique(np.round(10 ** np.arange(0, 6.01, 0.25)).astype(int)) if "--fine" in sys.argv \
-        else (1, 10, 100, 1000, 10 ** 4, 10 ** 5, 10 ** 6)
-    out = next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--plot=")), None)
-    print(report(t, out))
+    ap = argparse.ArgumentParser(prog="python -m l2world.theory.exact",
+                                 description="exact tables of the ER-bound counter-examples")
+    ap.add_argument("--fine", action="store_true", help="T on 4 points per decade to 10^6")
+    ap.add_argument("--plot", metavar="PNG", help="also draw error / bound against T")
+    a = ap.parse_args()
+    grid = (np.unique(np.round(10 ** np.arange(0, 6.01, 0.25)).astype(int)) if a.fine
+            else (1, 10, 100, 1000, 10 ** 4, 10 ** 5, 10 ** 6))
+    print(report(grid, a.plot))
