@@ -144,3 +144,21 @@ def test_100k_step_recurrent_rollout_stays_finite():
             assert torch.isfinite(s).all()
     assert torch.isfinite(s).all()
     assert all(torch.isfinite(x).all() for layer in st for x in layer)
+
+
+def test_long_memory_heads_start_with_long_half_lives_and_keep_parity():
+    m = tiny_model(long_memory_heads=1)
+    gsa = m.seq.blocks[0].mixer
+    x = torch.randn(4, 16)
+    g = gsa._inputs(x)[4]  # log forget gates [4, H, M]
+    half_life = torch.log(torch.tensor(0.5)) / g
+    assert half_life[:, 0].min() > 1000 and half_life[:, 1].max() < 100
+    b = batch(T=21)
+    with torch.no_grad():
+        whole, _, _ = m.eval()(b["latent_mean"], b["action"])
+        st, steps = None, []
+        for t in range(21):
+            mu, st = m.step({"latent_mean": b["latent_mean"][:, t], "action": b["action"][:, t]},
+                            st)
+            steps.append(mu)
+    torch.testing.assert_close(torch.stack(steps, 1), whole, rtol=1e-4, atol=1e-5)

@@ -74,8 +74,10 @@ def restart_positions(T: int, w: int, t_min: int, stride: int) -> np.ndarray:
 def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: int = 512,
              checkpoint: str | Path | None = None, bme_transitions: int = 256,
              device: str = "cpu", progress: bool = True, restarts=(), restart_t_min: int = 101,
-             restart_stride: int = 10) -> Path:
+             restart_stride: int = 10, threads: int = 0) -> Path:
     run, out = Path(run), Path(out)
+    if threads > 0:
+        torch.set_num_threads(threads)
     model, meta = load_run(run, checkpoint, device)
     ds = ShardedDataset(dataset)
     spec = spec_of(ds.manifest, f"{dataset}/manifest.json")
@@ -95,7 +97,7 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
         idx = np.arange(a, min(a + batch_size, len(ds)))
         b = gather(ds, idx, None, 0, keys + ([env_key] if env_key else []))
         env = b.pop(env_key) if env_key else idx
-        x = to_tensors(b, dev)
+        x = model.prepare_inputs(to_tensors(b, dev))
         T = next(iter(x.values())).shape[1]
         seen = np.isin(env, list(train_ids))
         results = [(m, v, np.arange(T - 1)) for m, v in stream_errors(model, x).items()]

@@ -7,6 +7,7 @@ Contract (the trainer and the evaluator use nothing else):
     loss, logs, state = model.loss(batch, state)                 # training segment, see below
     pred, state = model.step(x_t, state)                         # one step, constant memory
     errors = model.errors(pred, x_t, x_next)                     # {metric: [B]} of o_{t+1}
+    x = model.prepare_inputs(x)                                  # optional batched precompute
     state2 = copy_state(state)                                   # cheap fork for rollouts
 
 ``batch`` is a dict of tensors [B, L+1, ...] for ``model.train_keys`` (one step of overlap, so
@@ -74,6 +75,11 @@ class WorldModel(nn.Module):
 
     def step(self, x: dict, state):
         raise NotImplementedError
+
+    def prepare_inputs(self, x: dict) -> dict:
+        """Whole trajectories x {key: [B, T, ...]} -> the same with anything ``step`` would
+        compute per step precomputed in large batches (e.g. frame encodings); optional."""
+        return x
 
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
         raise NotImplementedError

@@ -14,7 +14,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from l2world.models.base import ModelError
-from l2world.models.ops import gsa_chunk, gsa_naive, gsa_step
+from l2world.models.ops import gsa_naive, gsa_step
+from l2world.models.ops.gsa import gsa_chunkwise
 from l2world.models.ops.gsa.naive import State
 
 _MODES = ("chunk", "naive")
@@ -46,6 +47,7 @@ class GatedSlotAttention(nn.Module):
         self.k_proj = nn.Linear(d_model, d_model, bias=False)
         self.v_proj = nn.Linear(d_model, d_model, bias=False)
         self.f_proj = nn.Linear(d_model, n_heads * n_slots, bias=False)
+        self.gate_bias = None  # [H * M], see init_long_memory
         self.norm = nn.RMSNorm(self.head_dim, eps=1e-5)
         self.o_proj = nn.Linear(d_model, d_model, bias=False)
 
@@ -55,9 +57,19 @@ class GatedSlotAttention(nn.Module):
         q = F.silu(self.q_proj(x)).view(heads)  # swish feature map
         k = F.silu(self.k_proj(x)).view(heads)
         v = F.silu(self.v_proj(x)).view(heads)
-        g = F.logsigmoid(self.f_proj(x).view(heads)) / self.gate_logit_normalizer
+        f = self.f_proj(x) if self.gate_bias is None else self.f_proj(x) + self.gate_bias
+        g = F.logsigmoid(f.view(heads)) / self.gate_logit_normalizer
         s = -torch.expm1(g)  # 1 - exp(g) without cancellation for g near 0
         return q, k, v, s, g
+
+    def init_long_memory(self, n_heads: int, bias: float) -> None:
+        """Give the first ``n_heads`` heads a learned forget-gate bias starting at ``bias``:
+        alpha = exp(logsigmoid(bias) / tau) starts close to 1 (bias 6, tau 8: half-life
+        ~2,300 steps), so that these heads begin as long memories instead of the optimiser
+        having to open them (the others start at logsigmoid(0) / 8: half-life ~8 steps)."""
+        b = torch.zeros(self.n_heads, self.n_slots)
+        b[:n_heads] = bias
+        self.gate_bias = nn.Parameter(b.flatten())
 
     def _output(self, o: torch.Tensor) -> torch.Tensor:
         """o [..., H, V] -> [..., D]."""
@@ -77,8 +89,9 @@ class GatedSlotAttention(nn.Module):
             raise ModelError(f"unknown mode {mode!r}; valid modes: {', '.join(_MODES)}")
         q, k, v, s, g = self._inputs(x)
         if mode == "chunk":
-            o, state = gsa_chunk(q, k, v, s, g, initial_state=state, output_final_state=True,
-                                 chunk_size=self.chunk_size)
+            # backend "auto": fla's Triton kernel on CUDA when installed, else ours
+            o, state = gsa_chunkwise(q, k, v, s, g, initial_state=state, output_final_state=True,
+                                     chunk_size=self.chunk_size)
         else:
             o, state = gsa_naive(q, k, v, s, g, initial_state=state, output_final_state=True)
         return self._output(o), state

@@ -56,6 +56,8 @@ class ImageModelConfig:
     mask_span_min: int = 1  # masked spans of U[min, max] steps
     mask_span_max: int = 1
     mask_loss_weight: float = 1.0  # loss weight of targets whose input was masked
+    long_memory_heads: int = 0  # heads per layer whose forget gates start near 1 (models/gsa.py)
+    long_memory_bias: float = 6.0  # their initial gate-logit bias
 
     def __post_init__(self):
         for k in ("d_model", "n_layers", "n_heads", "n_slots", "mask_span_min"):
@@ -69,6 +71,9 @@ class ImageModelConfig:
         if not 0 <= self.mask_rate_min <= self.mask_rate_max < 1:
             raise ModelError(f"model.mask_rate_min/max must satisfy 0 <= min <= max < 1, got "
                              f"{self.mask_rate_min}/{self.mask_rate_max}")
+        if not 0 <= self.long_memory_heads <= self.n_heads:
+            raise ModelError(f"model.long_memory_heads must be in [0, n_heads], "
+                             f"got {self.long_memory_heads}")
         if self.mask_span_max < self.mask_span_min:
             raise ModelError(f"model.mask_span_max={self.mask_span_max} < "
                              f"model.mask_span_min={self.mask_span_min}")
@@ -112,7 +117,8 @@ class ImageWorldModel(WorldModel):
         self.mask_token = nn.Parameter(torch.zeros(d))
         self.seq = SequenceModel(SequenceConfig(
             d_model=d, n_layers=cfg.n_layers, n_heads=cfg.n_heads, n_slots=cfg.n_slots,
-            gate_logit_normalizer=cfg.gate_logit_normalizer, chunk_size=chunk_size))
+            gate_logit_normalizer=cfg.gate_logit_normalizer, chunk_size=chunk_size,
+            long_memory_heads=cfg.long_memory_heads, long_memory_bias=cfg.long_memory_bias))
         self.latent_dec = LatentDecoder(d)  # g_S
         self.head = nn.Linear(d, 2 * Z)
         nn.init.zeros_(self.head.weight)
@@ -209,6 +215,17 @@ class ImageWorldModel(WorldModel):
             return x[self.spec.obs_key].float()
         frames = x["frames"]
         return self.vae.encode(frames_to_input(frames))[0]
+
+    @torch.no_grad()
+    def prepare_inputs(self, x: dict, chunk: int = 512) -> dict:
+        """Encode every frame of x["frames"] [B, T, H, W, 3] once, in batches of ``chunk``."""
+        if "frames" not in x or self.spec.obs_key in x:
+            return x
+        frames = x["frames"]
+        flat = frames.flatten(0, 1)
+        z = torch.cat([self.vae.encode(frames_to_input(flat[i:i + chunk]))[0]
+                       for i in range(0, len(flat), chunk)])
+        return {**x, self.spec.obs_key: z.view(*frames.shape[:2], -1)}
 
     @torch.no_grad()
     def step(self, x: dict, state=None):

@@ -26,6 +26,8 @@ class SequenceConfig:
     mlp_hidden: int | None = None  # MLP hidden width; None means d_model
     gate_logit_normalizer: float = 8.0  # tau in g = logsigmoid(W_f x) / tau (8 as in fla)
     chunk_size: int = 16  # C: tokens per chunk in the chunk-wise training path (speed/memory only)
+    long_memory_heads: int = 0  # heads per layer whose forget gates start near 1 (GSA docstring)
+    long_memory_bias: float = 6.0  # their initial gate-logit bias
 
 
 def detach_state(state):
@@ -75,6 +77,8 @@ class SequenceModel(nn.Module):
         for block in self.blocks:
             for out in (block.mixer.o_proj, block.mlp[-1]):
                 nn.init.normal_(out.weight, std=0.02 / math.sqrt(2 * config.n_layers))
+            if config.long_memory_heads:
+                block.mixer.init_long_memory(config.long_memory_heads, config.long_memory_bias)
 
     @staticmethod
     def _init_weights(module: nn.Module) -> None:
