@@ -53,7 +53,8 @@ def _evaluate(a):
     from l2world.eval.evaluate import evaluate
     for ds in a.dataset:
         path = evaluate(a.run, ds, a.out, batch_size=a.batch_size, checkpoint=a.checkpoint,
-                        device=a.device, progress=not a.no_progress, restarts=a.restart)
+                        device=a.device, progress=not a.no_progress, restarts=a.restart,
+                        threads=a.threads)
         print(f"results: {path}")
 
 
@@ -128,6 +129,8 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--checkpoint", help="a checkpoint file other than RUN/ckpt.pt")
     e.add_argument("--batch-size", type=int, default=512, help="trajectories per batch")
     e.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    e.add_argument("--threads", type=int, default=0,
+                   help="torch threads (0: torch's default; 1 is faster on a busy machine)")
     e.add_argument("--restart", nargs="*", type=int, default=[], metavar="W",
                    help="horizon control: also predict with the state restarted W steps "
                    "before each position t >= 101 (every 10th), metric <m>@w<W>")
@@ -151,7 +154,8 @@ def parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_demo)
 
     b = sub.add_parser("bench", help="benchmarks; print and write JSON")
-    b.add_argument("what", choices=["generate", "gsa", "train", "maze", "maze-generate", "model"])
+    b.add_argument("what", choices=["generate", "gsa", "train", "maze", "maze-generate", "model",
+                                       "vae"])
     b.add_argument("--out", help="write the JSON here")
     b.add_argument("--scale", type=float, default=1.0, help="generate: dataset scale")
     b.add_argument("--workers", type=int, default=2, help="generate: workers")

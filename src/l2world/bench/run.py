@@ -60,28 +60,27 @@ def bench_train(presets=("cartpole",), steps: int = 20, compile_modes=(False, Tr
     shaped like cart-pole data, eager vs torch.compile, measured in the same run."""
     import torch
 
-    from l2world.config import build
-    from l2world.models.world_model import RawWorldModel, next_step_targets
-    from l2world.train.config import PRESETS, TrainConfig
-    cfg = build(TrainConfig, PRESETS, presets)
-    B, T = cfg.batch_size, 200
+    from l2world.data.spec import cartpole_spec
+    from l2world.train.config import build_run_config
+    from l2world.train.run import build_model
+    from l2world.train.trainer import accumulate
+    cfg = build_run_config("l2world-raw", presets)
+    B, T = cfg.optim.batch_size, 200
     g = torch.Generator().manual_seed(0)
-    obs = torch.randn(B, T, 4, generator=g) * 0.1
-    action = torch.randint(0, 2, (B, T), generator=g)
-    reset = torch.zeros(B, T, dtype=torch.bool)
-    term = torch.zeros(B, T, dtype=torch.bool)
+    batch = {"obs": torch.randn(B, T, 4, generator=g) * 0.1,
+             "action": torch.randint(0, 2, (B, T), generator=g),
+             "reset": torch.zeros(B, T, dtype=torch.bool),
+             "terminated": torch.zeros(B, T, dtype=torch.bool)}
     out = {"presets": list(presets), "batch_size": B, "seq_len": T, "steps": steps}
     for comp in compile_modes:
         torch.manual_seed(0)
-        model = RawWorldModel(cfg.model_config())
+        model = build_model(cfg, cartpole_spec())
         opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-        fwd = torch.compile(model) if comp else model
+        if comp:
+            model.compile()
 
         def one_step():
-            target, valid = next_step_targets(model, obs, term)
-            pred, _ = fwd(obs[:, :-1], action[:, :-1], reset[:, :-1])
-            loss = (((pred - target) ** 2).mean(-1) * valid).sum() / valid.sum()
-            loss.backward()
+            accumulate(model, batch, T)
             opt.step()
             opt.zero_grad(set_to_none=True)
 
@@ -113,6 +112,9 @@ def run_bench(what: str, args) -> dict:
     elif what == "maze":
         from l2world.bench.maze_render import bench_maze_render
         result.update(bench_maze_render())
+    elif what == "vae":
+        from l2world.bench.vae import bench_vae
+        result.update(bench_vae())
     elif what == "gsa":
         from l2world.bench.gsa import bench_gsa_from_args
         result.update(bench_gsa_from_args(args))
