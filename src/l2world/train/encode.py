@@ -73,7 +73,7 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
         raise DatasetError(f"encode: --batch-size must be >= 1, got {batch_size}")
     _check_finished(vae_path)
     vae, info = load_vae(vae_path)
-    src = ShardedDataset(src_dir)  # checksums verified: the store vouches for its source
+    src = ShardedDataset(src_dir, verify=True)  # checksums verified: the store vouches for it
     sspec = spec_of(src.manifest, str(src_dir / "manifest.json"))
     res = vae.cfg.resolution
     if sspec.obs_kind != "image" or tuple(sspec.obs_shape) != (res, res, 3):
