@@ -255,12 +255,12 @@ class ShardedDataset:
         self._starts = np.array([s.start for s in self.shards], dtype=np.int64)
 
     def _array(self, index: int, key: str) -> np.ndarray:
-        arrays = self._open.pop(index, None)
+        arrays = self._open.get(index)
         if arrays is None:
-            arrays = {}
             while len(self._open) >= self.max_open_shards:
                 self._open.popitem(last=False)  # unmapped once no caller holds its arrays
-        self._open[index] = arrays
+            arrays = self._open[index] = {}
+        self._open.move_to_end(index)
         if key not in arrays:
             entry = self.manifest["shards"][index]
             if key not in entry["files"]:
