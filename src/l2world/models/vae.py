@@ -28,6 +28,10 @@ from l2world.config import ConfigError
 from l2world.errors import L2WorldError
 
 MIN_STD = 1e-4  # sigma = softplus(.) + MIN_STD keeps std > 0 and log(std) finite
+# A fresh head gives sigma ~ 0.01 rather than softplus(0) ~ 0.7: next to a LayerNorm'd mean of
+# unit scale, sigma ~ 0.7 hides the code in noise and the recon loss must first shrink it (with
+# lambda ~ 1e-7 nothing pushes it back up); measured in docs/vae.md.
+INIT_STD_BIAS = -4.6  # softplus(-4.6) ~ 0.01
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,8 @@ class VAE(nn.Module):
         self.encoder = nn.Sequential(*enc)
         flat = cfg.latent_channels * cfg.grid ** 2
         self.to_latent = nn.Linear(flat, 2 * cfg.latent_dim)
+        with torch.no_grad():
+            self.to_latent.bias[cfg.latent_dim:].fill_(INIT_STD_BIAS)
         self.mean_norm = nn.LayerNorm(cfg.latent_dim)
         self.from_latent = nn.Linear(cfg.latent_dim, flat)
         dec: list[nn.Module] = [nn.Conv2d(cfg.latent_channels, ch[-1], 3, padding=1),

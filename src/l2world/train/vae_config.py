@@ -74,7 +74,8 @@ class VAETrainConfig:
         return VAEConfig(**{k: getattr(self, k) for k in names})
 
 
-# cpu presets: sized so that one VAE trains in ~5 minutes on this project's 2-core CPU (docs/vae.md)
+# cpu presets: sized so that one VAE trains in ~5 minutes on this project's 2-core CPU
+# (docs/vae.md). threads=1: on the shared 2-core machine 2 threads ran ~6x slower than 1.
 PRESETS: dict[str, dict] = {
     "maze-paper": {},  # the paper's 128x128 model, D = 1024, batch 400, 50 epochs, lr 3e-4
     # paper: widths 32/64/128, 2 blocks per stage, D = 1024; here: half the widths, 1 block per
@@ -82,11 +83,11 @@ PRESETS: dict[str, dict] = {
     "cpu32": {"resolution": 32, "latent_dim": 128, "channels": (16, 32, 64),
               "blocks_per_stage": 1, "latent_channels": 16, "batch_size": 64, "max_steps": 1500,
               "lr": 1e-3, "lr_final": 1e-4, "warmup_steps": 100, "kl_warmup_steps": 500,
-              "eval_every": 250, "ckpt_every": 250, "threads": 2},
+              "eval_every": 250, "ckpt_every": 250, "threads": 1},
     "cpu64": {"resolution": 64, "latent_dim": 256, "channels": (16, 32, 64),
               "blocks_per_stage": 1, "latent_channels": 16, "batch_size": 32, "max_steps": 1500,
               "lr": 1e-3, "lr_final": 1e-4, "warmup_steps": 100, "kl_warmup_steps": 500,
-              "eval_every": 250, "ckpt_every": 250, "threads": 2},
+              "eval_every": 250, "ckpt_every": 250, "threads": 1},
     "tiny": {"resolution": 16, "latent_dim": 16, "channels": (8, 8), "blocks_per_stage": 1,
              "bottleneck_blocks": 1, "latent_channels": 8, "groups": 4, "batch_size": 16,
              "max_steps": 30, "lr": 3e-3, "lr_final": 3e-4, "warmup_steps": 3,
