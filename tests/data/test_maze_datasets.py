@@ -55,6 +55,7 @@ def test_window_reads_a_slice(tiny):
     np.testing.assert_array_equal(w["pose"], shard.arrays["pose"][j, 37:46])
 
 
+@pytest.mark.slow  # regenerates the set (a spawned pool / another shard size)
 def test_same_bytes_any_workers_and_resume(tiny, tmp_path):
     other = generate_maze("cpu-few-s", tmp_path / "w2", workers=2, **TINY)
     a, b = ShardedDataset(tiny).manifest, ShardedDataset(other).manifest
@@ -132,6 +133,7 @@ def test_stored_frames_equal_a_fresh_render_of_their_pose(tiny):
     assert not np.array_equal(wrong, w["frames"])  # the check can tell mazes apart
 
 
+@pytest.mark.slow  # regenerates the set (a spawned pool / another shard size)
 def test_same_trajectories_whatever_the_shard_size(tiny, tmp_path):
     other = ShardedDataset(generate_maze("cpu-few-s", tmp_path / "s", **{**TINY,
                                                                        "shard_frames": 100}))
