@@ -23,6 +23,7 @@ def setup(tmp_path_factory):
     return root, run, seen, unseen
 
 
+@pytest.mark.slow
 def test_rows_cover_every_valid_position_and_mark_seen(setup):
     root, run, seen, unseen = setup
     res_dir = root / "results"

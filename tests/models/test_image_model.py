@@ -59,6 +59,7 @@ def test_kl_loss_matches_torch_distributions_and_is_minimised_at_the_target():
     assert float(gaussian_kl(p.loc, p.scale, p.loc, p.scale).abs().max()) < 1e-6
 
 
+@pytest.mark.slow
 def test_training_reduces_the_loss_and_masking_is_training_only():
     m = tiny_model(mask_rate_min=0.2, mask_rate_max=0.5, mask_span_min=2, mask_span_max=5)
     opt = torch.optim.Adam(m.trainable_parameters(), lr=3e-3)

@@ -161,6 +161,7 @@ def test_context_ignoring_model_gets_no_icl(tmp_path):
     assert d["seen"]["lambda"] > 0.9
 
 
+@pytest.mark.slow
 def test_tiny_end_to_end(tmp_path):
     a = _parser().parse_args(["theory", "mode", "--out", str(tmp_path), "--preset", "tiny"])
     a.func(a)
@@ -200,6 +201,7 @@ def test_tiny_end_to_end(tmp_path):
     assert spec.n_envs == 2 and (out2 / "report.md").is_file()
 
 
+@pytest.mark.slow
 def test_rerun_keeps_finished_models_and_refuses_another_config(tmp_path):
     from l2world.theory.mode import run_mode
 
