@@ -93,7 +93,8 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
     dev = torch.device(device)
     vae.to(dev)
     t0 = time.perf_counter()
-    n_frames = sum(s.n * s.arrays[sspec.obs_key].shape[1] for s in src.shards)
+    n_frames = sum(int(np.prod(e["files"][sspec.obs_key]["shape"][:2]))
+                   for e in src.manifest["shards"])
     bar = tqdm(total=n_frames, desc=f"encode {out.name}", unit="frame", disable=not progress,
                dynamic_ncols=True)
     entries = []

@@ -158,8 +158,8 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
               stop_at: int | None = None) -> Path:
     """Train (or resume) the VAE run ``out`` on the frame set ``dataset``. ``stop_at``: stop
     as a signal would after that step (checkpoint, KeyboardInterrupt); for tests."""
-    # Checksums are checked at generation and by an explicit verify; hashing a paper-scale set
-    # on every start would read all of it.
+    # Lazy open, no hashing (a paper-scale set would be read in full on every start): checksums
+    # are checked at generation and by ``l2world verify``.
     ds = ShardedDataset(Path(dataset), verify=False)
     src = FrameSource(ds, cfg.holdout_frac, cfg.eval_frames, cfg.seed)
     if src.resolution != cfg.resolution:
