@@ -188,13 +188,15 @@ def test_nan_in_data(world, tmp_path):
     shutil.copytree(world / "d4", bad)
     f = bad / "shard-00000" / "obs.npy"
     a = np.load(f)
-    a[0, 3, 1] = np.nan
+    a[:, 3, 1] = np.nan  # every trajectory: the first batch read meets it
     np.save(f, a)
     m = json.loads((bad / "manifest.json").read_text())
     m["shards"][0]["files"]["obs"]["sha256"] = sha256_file(f)
     (bad / "manifest.json").write_text(json.dumps(m))
-    p = run("train", "--dataset", bad, "--preset", "cartpole", "tiny", "--out", tmp_path / "r")
+    p = run("train", "--dataset", bad, "--preset", "cartpole", "tiny", "--out", tmp_path / "r",
+            "--no-progress")
     assert_one_line_error(p, "obs.npy", "NaN")
+    assert_one_line_error(run("verify", bad, "--no-progress"), "obs.npy", "NaN")
 
 
 def test_checkpoint_of_another_config(world, tmp_path):

@@ -21,14 +21,21 @@ TRAIN_ORDER = ["1-env", "4-envs", "16-envs", "8k-envs-scope1", "8k-envs-scope12"
 RANGES = [(1, 1), (2, 10), (11, 100), (101, 10**9)]
 # error metrics the report knows, in order of preference, with their axis labels; "bme" rows
 # are per-env references, not errors over T
-METRICS = {"mse": "one-step error (normalised MSE)",
+METRICS = {"psnr": "one-step PSNR of o_{T+1} (dB, peak 1; higher is better)",
+           "mse": "one-step error (normalised MSE)",
            "tv": "TV to the true next-state distribution"}
+HIGHER_IS_BETTER = {"psnr"}
+# reference curves drawn with a metric when the results hold them (image models): copying the
+# last frame, the model restarted at every step (T = 1), and the VAE's reconstruction ceiling
+REFERENCES = {"psnr": {"psnr_copy_last": ("copy last frame", ":"),
+                       "psnr@w1": ("model at T=1", "--"),
+                       "psnr_vae": ("VAE ceiling", "-.")}}
 
 
 def pick_metric(res: dict, metric: str | None = None) -> str:
     """The error metric to report: ``metric`` if given (it must be in the results), else the
     first of METRICS present, else the first non-bme metric."""
-    present = [m for m in dict.fromkeys(res["metric"].tolist()) if m != "bme"]
+    present = [m for m in dict.fromkeys(res["metric"].tolist()) if m != "bme" and "@" not in m]
     if metric is not None:
         if metric not in present:
             raise L2WorldError(f"metric {metric!r} is not in the results; present: "
@@ -63,7 +70,9 @@ def _series(curves) -> str:
     return "train_set" if all(len(m) == 1 for m in per_set.values()) else "model"
 
 
-def plot_error_vs_context(curves, path: Path, metric: str = "mse") -> None:
+def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None) -> None:
+    """Curves of ``metric`` vs T per dataset panel; ``refs`` {label: (curves, line style)} are
+    drawn in the colour of their model, thinner, with their own line style."""
     datasets = _ordered([c["dataset"] for c in curves], DATASET_ORDER)
     by = _series(curves)
     models = _ordered([c[by] for c in curves], TRAIN_ORDER)
@@ -73,20 +82,29 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse") -> None:
           for i, t in enumerate(sets)}
     fig, axes = plt.subplots(1, len(datasets), figsize=(4.6 * len(datasets), 3.8), sharey=True,
                              squeeze=False)
+    refs = refs or {}
     means = np.concatenate([c["mean"] for c in curves])
     means = means[np.isfinite(means) & (means > 0)]
+    log_y = metric not in HIGHER_IS_BETTER
     # at most 4 decades below the largest mean: ideal learners can reach ~0 on seen envs
-    ylim = (max(means.min() / 3, means.max() * 3e-4), means.max() * 3) if len(means) else None
+    ylim = (max(means.min() / 3, means.max() * 3e-4), means.max() * 3) if (
+        len(means) and log_y) else None
     for ax, ds in zip(axes[0], datasets):
         for c in sorted((c for c in curves if c["dataset"] == ds),
                         key=lambda c: models.index(c[by])):
             lo = np.clip(c["mean"] - c["ci"], 1e-12, None)
             ax.plot(c["T"], c["mean"], marker="o", ms=3, color=col[c[by]],
                     ls=ls[c["train_set"]], label=f"{c['train_set']} ({c['model']})")
-            ax.fill_between(c["T"], lo, c["mean"] + c["ci"], color=col[c[by]], alpha=0.2)
+            ax.fill_between(c["T"], lo if log_y else c["mean"] - c["ci"], c["mean"] + c["ci"],
+                            color=col[c[by]], alpha=0.2)
+        for label, (ref_curves, style) in refs.items():
+            for c in (c for c in ref_curves if c["dataset"] == ds and c[by] in col):
+                ax.plot(c["T"], c["mean"], color=col[c[by]], ls=style, lw=1, alpha=0.8,
+                        label=f"{label} ({c['model']})")
         # limits from the means: with few envs (the seen set has 4) the CI band is wide and
         # would otherwise squash the curves
-        ax.set(xscale="log", yscale="log", xlabel="context length T", ylim=ylim,
+        ax.set(xscale="log", yscale="log" if log_y else "linear", xlabel="context length T",
+               ylim=ylim,
                title=TITLES.get(ds, ds))
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel(METRICS.get(metric, metric))
@@ -167,14 +185,20 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
     res = read_results(files)
     metric = pick_metric(res, metric)
     curves = error_vs_context(res, metric=metric)
-    plot_error_vs_context(curves, out / "error_vs_context.png", metric)
+    present = set(res["metric"].tolist())
+    refs = {label: (error_vs_context(res, metric=m), style)
+            for m, (label, style) in REFERENCES.get(metric, {}).items() if m in present}
+    plot_error_vs_context(curves, out / "error_vs_context.png", metric, refs)
     what = ("One-step prediction error of o_{T+1} (MSE in normalised units, docs/metrics.md) "
             "after a context of T steps" if metric == "mse" else
-            f"Prediction error ({METRICS.get(metric, metric)}) after a context of T steps")
+            f"Prediction quality ({METRICS.get(metric, metric)}) after a context of T steps")
     md = ["# l2world report: prediction error vs context", "",
           "Built from: " + ", ".join(f"`{f}`" for f in files), "",
           f"{what}; mean ± 95% CI over environments.", "",
           "![error vs context](error_vs_context.png)", "", table(res, metric), ""]
+    for m, (label, _) in REFERENCES.get(metric, {}).items():
+        if m in present:
+            md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]
     if metric == "mse":
         pairs = bme_pairs(res)
         plot_bme(pairs, out / "bme.png")

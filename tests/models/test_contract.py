@@ -1,0 +1,92 @@
+"""The world-model contract: every registered model goes through train -> checkpoint ->
+interrupt and resume (bit-identical to an uninterrupted run) -> evaluate -> report on the
+tiniest data, through the same trainer, evaluator and report (which never name a model class).
+A new model is done when it has a recipe here and this test passes."""
+
+import os
+import signal
+
+import pytest
+import torch
+
+from helpers import tiny_config, tiny_dataset
+from l2world.config import build
+from l2world.data.maze import generate_maze
+from l2world.eval.evaluate import evaluate
+from l2world.eval.results import read_results
+from l2world.models.base import ModelError, default_model_for, get_model, model_names
+from l2world.report.report import report
+from l2world.train.encode import encode_dataset
+from l2world.train.run import load_run
+from l2world.train.trainer import train
+from l2world.train.vae import train_vae
+from l2world.train.vae_config import PRESETS as VAE_PRESETS
+from l2world.train.vae_config import VAETrainConfig
+
+
+def _raw(root):
+    train_set = tiny_dataset(root)
+    return {"train": train_set, "eval": tiny_dataset(root, "eval-seen-4envs", scale=1 / 256),
+                    "presets": ("cartpole", "tiny"), "metric": "mse"}
+
+
+def _image(root):
+    name = "custom-e2-n9-l24-f96"
+    frames = generate_maze(name, root / "maze", progress=False)
+    evalset = generate_maze("eval-seen-custom-e2-n9-l24", root / "maze-eval", progress=False)
+    vcfg = build(VAETrainConfig, VAE_PRESETS, ["tiny"], {"resolution": 32, "max_steps": 4})
+    vae = train_vae(vcfg, frames, root / "vae", progress=False)
+    latents = encode_dataset(vae, frames, root / "latents", progress=False)
+    return {"train": latents, "eval": evalset, "presets": ("maze-tiny",), "metric": "psnr"}
+
+
+RECIPES = {"l2world-raw": _raw, "l2world-image": _image}
+
+
+def test_every_registered_model_has_a_recipe():
+    assert set(model_names()) == set(RECIPES), "add a recipe for each new model"
+
+
+@pytest.mark.parametrize("name", sorted(RECIPES))
+def test_contract(name, tmp_path):
+    data = RECIPES[name](tmp_path)
+    from l2world.data.format import ShardedDataset
+    from l2world.data.spec import spec_of
+    assert default_model_for(spec_of(ShardedDataset(data["train"]).manifest)) == name
+    cfg = tiny_config(name, data["presets"], max_steps=6, ckpt_every=3, log_every=1, threads=1)
+    full = train(cfg, data["train"], tmp_path / "full", progress=False)
+
+    def interrupt(step):
+        if step == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, data["train"], tmp_path / "cut", progress=False, on_step=interrupt)
+    cut = train(cfg, data["train"], tmp_path / "cut", progress=False)
+    (a, meta), (b, _) = load_run(full), load_run(cut)
+    assert meta["run"]["model_name"] == name and meta["checkpoint"]["step"] == 6
+    for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):
+        torch.testing.assert_close(x, y, rtol=0, atol=0, msg=k)
+    path = evaluate(cut, data["eval"], tmp_path / "res", batch_size=8, progress=False,
+                    restarts=(1,), restart_t_min=2, restart_stride=5)
+    res = read_results([path])
+    metrics = set(res["metric"].tolist())
+    assert data["metric"] in metrics and f"{data['metric']}@w1" in metrics
+    assert (res["model"] == "cut").all()
+    md = report([tmp_path / "res"], tmp_path / "report").read_text()
+    assert "| cut |" in md and (tmp_path / "report/error_vs_context.png").exists()
+    if data["metric"] == "psnr":  # image reports carry their reference lines
+        assert "Reference: copy last frame" in md and "Reference: model at T=1" in md
+
+
+def test_a_model_refuses_data_it_cannot_use(tmp_path):
+    raw = tiny_dataset(tmp_path)
+    with pytest.raises(ModelError, match="latent store"):
+        train(tiny_config("l2world-image", ("maze-tiny",), max_steps=1), raw, tmp_path / "r",
+              progress=False)
+    from l2world.data.spec import DataSpec
+    with pytest.raises(ModelError, match="raw vector"):
+        get_model("l2world-raw").check_spec(DataSpec("image", "frames", (32, 32, 3), "uint8", 17),
+                                            "train")
+    with pytest.raises(ModelError, match="unknown model 'nope'"):
+        get_model("nope")
