@@ -90,3 +90,32 @@ def test_a_model_refuses_data_it_cannot_use(tmp_path):
                                             "train")
     with pytest.raises(ModelError, match="unknown model 'nope'"):
         get_model("nope")
+
+
+def test_fine_tune_with_another_vae_swapped_in(tmp_path):
+    """The transfer recipe: a model trained on one VAE's latents initialises a model on another
+    VAE's latents; the transition weights are copied, the new VAE is kept."""
+    from l2world.train.run import build_model, init_from
+    from l2world.data.format import ShardedDataset
+    from l2world.data.spec import spec_of
+    a = _image(tmp_path / "a")
+    vcfg = build(VAETrainConfig, VAE_PRESETS, ["tiny"], {"resolution": 32, "max_steps": 2,
+                                                          "seed": 5})
+    vae2 = train_vae(vcfg, tmp_path / "a/maze", tmp_path / "vae2", progress=False)
+    lat2 = encode_dataset(vae2, tmp_path / "a/maze", tmp_path / "lat2", progress=False)
+    cfg = tiny_config("l2world-image", ("maze-tiny",), max_steps=3)
+    src = train(cfg, a["train"], tmp_path / "src", progress=False)
+    model = build_model(cfg, spec_of(ShardedDataset(lat2).manifest))
+    model.prepare()
+    vae_before = {k: v.clone() for k, v in model.state_dict().items() if k.startswith("vae.")}
+    info = init_from(model, src)
+    trained, _ = load_run(src)
+    mine, theirs = model.state_dict(), trained.state_dict()
+    assert info["loaded"] and not info["skipped"]
+    for k in info["loaded"]:
+        assert torch.equal(mine[k], theirs[k])
+    assert all(torch.equal(mine[k], v) for k, v in vae_before.items())
+    assert any(not torch.equal(mine[k], theirs[k]) for k in vae_before)
+    run = train(tiny_config("l2world-image", ("maze-tiny",), max_steps=2, init_from=str(src)),
+                lat2, tmp_path / "tuned", progress=False)
+    assert load_run(run)[1]["run"]["optim"]["init_from"] == str(src)

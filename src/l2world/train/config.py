@@ -51,6 +51,7 @@ class OptimConfig:
     weight_decay: float = 0.01  # AdamW (PyTorch default)
     grad_clip: float = 1.0  # max global gradient norm
     seed: int = 0  # model initialisation, batch order and windows
+    init_from: str = ""  # start from this run's (or checkpoint's) weights, frozen VAE excluded
 
     def __post_init__(self):
         _check("optim", self, {

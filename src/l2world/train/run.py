@@ -128,6 +128,25 @@ def load_checkpoint(path: Path, model: WorldModel) -> dict:
     return ckpt
 
 
+def init_from(model: WorldModel, path: str | Path) -> dict:
+    """Copy the weights of another run (dir or checkpoint file) into ``model`` where names and
+    shapes match, except the frozen VAE (``vae.*``): the paper's transfer recipe (a new VAE,
+    the transition model initialised from the other domain). Returns {"loaded", "skipped"}."""
+    p = Path(path)
+    p = p / "ckpt.pt" if p.is_dir() else p
+    if not p.is_file():
+        raise RunError(f"optim.init_from: {p} is not a run directory or checkpoint file")
+    theirs = torch.load(p, map_location="cpu", weights_only=False)["model"]
+    ours = model.state_dict()
+    take = {k: v for k, v in theirs.items()
+            if not k.startswith("vae.") and k in ours and ours[k].shape == v.shape}
+    if not take:
+        raise RunError(f"optim.init_from: {p} shares no weights with this model")
+    model.load_state_dict(take, strict=False)
+    return {"loaded": sorted(take), "skipped": sorted(set(ours) - set(take) - {
+        k for k in ours if k.startswith("vae.")})}
+
+
 def load_run(run: str | Path, checkpoint: str | Path | None = None, device: str = "cpu"):
     """(model in eval mode, run meta) of a run directory, from ``ckpt.pt`` or ``checkpoint``."""
     run = Path(run)

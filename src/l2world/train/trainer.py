@@ -24,8 +24,8 @@ from l2world.models.sequence import detach_state
 from l2world.train import distributed as dist
 from l2world.train.config import OptimConfig, RunConfig
 from l2world.train.data import BatchLoader, to_tensors
-from l2world.train.run import (RunError, build_model, load_checkpoint, prepare_run,
-                               resolve_device, save_atomic)
+from l2world.train.run import (RunError, build_model, init_from, load_checkpoint,
+                               prepare_run, resolve_device, save_atomic)
 
 
 def lr_at(cfg: OptimConfig, step: int, total: int) -> float:
@@ -129,6 +129,11 @@ def train(cfg: RunConfig, dataset: str | Path, out: str | Path, progress: bool =
     ckpt = load_checkpoint(ckpt_path, model) if ckpt_path.exists() else None
     if ckpt is None:
         model.prepare()
+        if opt_cfg.init_from:
+            info = init_from(model, opt_cfg.init_from)
+            if ctx.is_main:
+                print(f"initialised {len(info['loaded'])} tensors from {opt_cfg.init_from}"
+                      + (f"; kept fresh: {', '.join(info['skipped'])}" if info["skipped"] else ""))
     model.to(device)
     opt = torch.optim.AdamW(model.trainable_parameters(), lr=opt_cfg.lr,
                             weight_decay=opt_cfg.weight_decay)
