@@ -155,7 +155,7 @@ def parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks; print and write JSON")
     b.add_argument("what", choices=["generate", "gsa", "train", "maze", "maze-generate", "model",
-                                       "vae"])
+                                       "vae", "stage2"])
     b.add_argument("--out", help="write the JSON here")
     b.add_argument("--scale", type=float, default=1.0, help="generate: dataset scale")
     b.add_argument("--workers", type=int, default=2, help="generate: workers")

@@ -121,4 +121,12 @@ def run_bench(what: str, args) -> dict:
     elif what == "model":
         from l2world.bench.model import bench_model_from_args
         result.update(bench_model_from_args(args))
+    elif what == "stage2":
+        from l2world.bench.stage2 import bench_stage2
+        if not args.dataset:
+            from l2world.config import ConfigError
+            raise ConfigError("bench stage2: --dataset DIR (a latent store or raw set) is required")
+        result.update(bench_stage2(args.dataset, [p for i in args.preset for p in i.split(",")]
+                                   if args.preset != ["cartpole"] else ["maze-cpu"], args.steps,
+                                   model=args.model, overrides=args.set))
     return result
