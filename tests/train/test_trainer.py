@@ -185,3 +185,15 @@ def test_seed_fixes_initialisation_and_batches(data, tmp_path):
     pa, pb, pc = _params(a), _params(b), _params(c)
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
     assert not all(torch.equal(pa[k], pc[k]) for k in pa)
+
+
+def test_bf16_autocast_trains_and_auto_means_cuda_only(data, tmp_path):
+    run = train(tiny_config(max_steps=4, autocast="bf16", log_every=1), data, tmp_path / "bf",
+                progress=False)
+    ref = train(tiny_config(max_steps=4, log_every=1), data, tmp_path / "fp", progress=False)
+    bf = [json.loads(line)["loss"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+    fp = [json.loads(line)["loss"] for line in (ref / "metrics.jsonl").read_text().splitlines()]
+    assert bf != fp  # bf16 really ran (on CPU "auto" does not autocast)
+    assert bf == pytest.approx(fp, rel=0.1)
+    with pytest.raises(ConfigError, match="runtime.autocast"):
+        tiny_config(autocast="fp8")

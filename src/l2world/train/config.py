@@ -66,13 +66,16 @@ class RuntimeConfig:
     threads: int = 0  # torch intra-op threads; 0 leaves torch's default
     compile: bool = False  # torch.compile the model (measured: docs/benchmarks.md)
     chunk_size: int = 16  # GSA chunk length of the training form (speed and memory only)
+    autocast: str = "auto"  # "auto": bf16 autocast on CUDA, none on CPU; "bf16"; "off"
     log_every: int = 25  # steps between metric rows (JSONL, TensorBoard)
     ckpt_every: int = 200  # steps between checkpoints (also saved at the end and on SIGINT/TERM)
     keep_every: int = 0  # also keep a snapshot every N steps (early-stage checkpoints); 0 = off
 
     def __post_init__(self):
         _check("runtime", self, {"threads": _NONNEG, "chunk_size": _POS, "log_every": _POS,
-                                 "ckpt_every": _POS, "keep_every": _NONNEG})
+                                 "ckpt_every": _POS, "keep_every": _NONNEG,
+                                 "autocast": (lambda v: v in ("auto", "bf16", "off"),
+                                              "auto, bf16 or off")})
 
 
 SECTIONS = {"data": DataConfig, "optim": OptimConfig, "runtime": RuntimeConfig}

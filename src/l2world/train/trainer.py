@@ -152,6 +152,10 @@ def train(cfg: RunConfig, dataset: str | Path, out: str | Path, progress: bool =
                      "torch_rng": torch.get_rng_state(), "model_name": model.name,
                      "model_config": model.config_dict(), "run_config": cfg.to_dict()}, path)
 
+    # bf16 autocast where it pays (measured: convolutions 2-4x on GPUs; on this CPU the GSA
+    # stack gains nothing, docs/benchmarks.md), so "auto" means CUDA only
+    amp = cfg.runtime.autocast == "bf16" or (cfg.runtime.autocast == "auto"
+                                              and device.type == "cuda")
     loader = BatchLoader(ds, model.train_keys, opt_cfg.batch_size, seq_len, traj_len,
                          opt_cfg.seed, data_cfg.loader_workers, data_cfg.prefetch)
     writer = None
@@ -169,7 +173,8 @@ def train(cfg: RunConfig, dataset: str | Path, out: str | Path, progress: bool =
             b = to_tensors(ctx.shard(batch), device)
             for g in opt.param_groups:
                 g["lr"] = lr_at(opt_cfg, step, total)
-            loss, logs = accumulate(model, b, data_cfg.segment_len or seq_len)
+            with torch.autocast(device.type, torch.bfloat16, enabled=amp):
+                loss, logs = accumulate(model, b, data_cfg.segment_len or seq_len)
             loss = ctx.average_gradients(model.trainable_parameters(), loss)
             grad_norm = torch.nn.utils.clip_grad_norm_(model.trainable_parameters(),
                                                        opt_cfg.grad_clip)
