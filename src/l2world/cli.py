@@ -40,7 +40,9 @@ def _train_config(a):
             overrides.append(f"{key}={flag}")
     if a.compile:
         overrides.append("compile=true")
-    return build_run_config(model, _presets(a.preset), overrides)
+    from l2world.train.config import DEFAULT_PRESET
+    return build_run_config(model, _presets(a.preset or [DEFAULT_PRESET.get(model, "cartpole")]),
+                            overrides)
 
 
 def _train(a):
@@ -111,8 +113,9 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, metavar="RUN", help="run directory (resumes if it exists)")
     t.add_argument("--model", help="registered world model (default: chosen from the "
                    "dataset's observation kind: raw -> l2world-raw, latent -> l2world-image)")
-    t.add_argument("--preset", nargs="+", default=["cartpole"],
-                   help=f"stacked presets, later win: {', '.join(PRESETS)}")
+    t.add_argument("--preset", nargs="+", default=None,
+                   help=f"stacked presets, later win: {', '.join(PRESETS)} (default: the "
+                   "model's paper scale, cartpole or maze-paper)")
     t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override config fields: section.key or a bare key (sections data, "
                    "model, optim, runtime; see train/config.py)")

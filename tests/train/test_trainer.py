@@ -197,3 +197,15 @@ def test_bf16_autocast_trains_and_auto_means_cuda_only(data, tmp_path):
     assert bf == pytest.approx(fp, rel=0.1)
     with pytest.raises(ConfigError, match="runtime.autocast"):
         tiny_config(autocast="fp8")
+
+
+def test_every_preset_key_is_known_to_some_section_or_model():
+    from dataclasses import fields
+
+    from l2world.models.base import get_model, model_names
+    from l2world.train.config import DEFAULT_PRESET, PRESETS, SECTIONS
+    known = {f.name for c in SECTIONS.values() for f in fields(c)}
+    known |= {f.name for m in model_names() for f in fields(get_model(m).Config)}
+    for name, preset in PRESETS.items():
+        assert set(preset) <= known, (name, set(preset) - known)
+    assert set(DEFAULT_PRESET) == set(model_names()) and set(DEFAULT_PRESET.values()) <= set(PRESETS)

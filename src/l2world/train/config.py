@@ -172,3 +172,5 @@ MAZE_PRESETS: dict[str, dict] = {
 }
 
 PRESETS: dict[str, dict] = {**CARTPOLE_PRESETS, **MAZE_PRESETS}
+# The paper-scale preset each model trains with when no --preset is given.
+DEFAULT_PRESET = {"l2world-raw": "cartpole", "l2world-image": "maze-paper"}
