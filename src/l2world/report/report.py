@@ -1,4 +1,5 @@
-"""``l2world report``: figures (PNG) and a Markdown table built from results files alone."""
+"""``l2world report``: figures (PNG), a Markdown report and the same as one self-contained HTML
+page (``report/html.py``), built from results files alone."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import numpy as np  # noqa: E402
 from l2world.errors import L2WorldError  # noqa: E402
 from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  # noqa: E402
 from l2world.eval.results import read_results, result_files  # noqa: E402
+from l2world.report.html import write_html  # noqa: E402
 
 DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]
 TITLES = {"eval-seen-4envs": "Seen (4-envs' environments)", "eval-scope1": "Unseen, Scope 1",
@@ -205,4 +207,5 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
         md += ["## Best-matching error (unseen environments)", "",
                "![BME](bme.png)", "", bme_table(pairs), ""]
     (out / "report.md").write_text("\n".join(md))
+    write_html(out, "\n".join(md), results, files)
     return out / "report.md"
