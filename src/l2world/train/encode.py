@@ -24,6 +24,7 @@ from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, ShardedDa
                                  begin_dataset, finished_shard, write_json_atomic, write_shard)
 from l2world.data.spec import DataSpec, spec_of
 from l2world.models.vae import VAE, VAEError, frames_to_input, load_vae, read_checkpoint
+from l2world.train.run import resolve_device
 
 COPIED_FILES = ("tasks.json", "envs.json")  # whichever the source has
 
@@ -40,12 +41,14 @@ def latent_spec(src: DataSpec, vae_info: dict, source: dict) -> DataSpec:
 def encode_frames(vae: VAE, frames: np.ndarray, batch_size: int, device: torch.device,
                   bar=None) -> tuple[np.ndarray, np.ndarray]:
     """uint8 frames [N, T, H, W, 3] (a memory map is fine) -> float32 mean, std [N, T, Z],
-    encoded ``batch_size`` frames at a time (batches may span trajectories)."""
+    encoded ``batch_size`` frames at a time (batches may span trajectories), channels_last
+    (docs/vae.md: encode 1.1-1.6x faster on this CPU; same codes within 1e-5)."""
     n, t = frames.shape[:2]
     flat = frames.reshape(n * t, *frames.shape[2:])
     means, stds = [], []
     for a in range(0, n * t, batch_size):
         x = frames_to_input(torch.from_numpy(np.array(flat[a:a + batch_size])).to(device))
+        x = x.contiguous(memory_format=torch.channels_last)
         m, s = vae.encode(x)
         means.append(m.float().cpu().numpy())
         stds.append(s.float().cpu().numpy())
@@ -66,8 +69,10 @@ def _check_finished(vae_path: Path) -> None:
 
 
 def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
-                   batch_size: int = 256, device: str = "cpu", progress: bool = True) -> Path:
-    """Write the latent store of ``dataset`` under ``out``; returns ``out``."""
+                   batch_size: int = 256, device: str = "cpu", progress: bool = True,
+                   threads: int = 0) -> Path:
+    """Write the latent store of ``dataset`` under ``out``; returns ``out``. ``threads``:
+    torch threads (0: torch's default)."""
     vae_path, src_dir, out = Path(vae_path), Path(dataset), Path(out)
     if batch_size < 1:
         raise DatasetError(f"encode: --batch-size must be >= 1, got {batch_size}")
@@ -90,8 +95,10 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
     for name in COPIED_FILES:
         if (src_dir / name).exists():
             shutil.copyfile(src_dir / name, out / name)
-    dev = torch.device(device)
-    vae.to(dev)
+    if threads > 0:
+        torch.set_num_threads(threads)
+    dev = resolve_device(device)
+    vae.to(dev, memory_format=torch.channels_last)
     t0 = time.perf_counter()
     n_frames = sum(int(np.prod(e["files"][sspec.obs_key]["shape"][:2]))
                    for e in src.manifest["shards"])
@@ -128,4 +135,4 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
 
 def encode_from_args(a) -> Path:
     return encode_dataset(a.vae, a.dataset, a.out, a.batch_size, a.device,
-                          progress=not a.no_progress)
+                          progress=not a.no_progress, threads=a.threads)

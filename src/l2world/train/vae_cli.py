@@ -35,6 +35,8 @@ def add_parser(subparsers) -> None:
     e.add_argument("--dataset", required=True, metavar="DIR", help="the frame set to encode")
     e.add_argument("--out", required=True, metavar="DIR", help="latent store (resumes if it exists)")
     e.add_argument("--batch-size", type=int, default=256, help="frames per encoder call")
-    e.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    e.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    e.add_argument("--threads", type=int, default=0,
+                   help="torch threads (0: torch's default; 1 is faster on a busy machine)")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
     e.set_defaults(func=_encode)

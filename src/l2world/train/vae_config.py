@@ -43,8 +43,8 @@ class VAETrainConfig:
     log_every: int = 20
     ckpt_every: int = 200
     grid_frames: int = 8  # columns of the reconstruction grid PNG
-    channels_last: bool = False  # NHWC memory format (docs/vae.md: measured ~neutral here)
-    bf16: bool = False  # bf16 autocast (docs/vae.md: ~20x slower on this AVX2 CPU)
+    channels_last: bool = False  # NHWC memory format (docs/vae.md: train 1.13-1.36x on this CPU)
+    bf16: bool = False  # bf16 autocast (docs/vae.md: ~10-15x slower on this AVX2 CPU)
     threads: int = 0  # torch threads; 0: torch's default
     device: str = "cpu"  # cpu, cuda, cuda:N or auto
 
@@ -75,7 +75,7 @@ class VAETrainConfig:
 
 
 # cpu presets: sized so that one VAE trains in ~5 minutes on this project's 2-core CPU
-# (docs/vae.md). threads=1: on the shared 2-core machine 2 threads ran ~6x slower than 1.
+# (docs/vae.md). threads=1: on the shared, busy 2-core machine 2 threads ran far slower than 1.
 PRESETS: dict[str, dict] = {
     "maze-paper": {},  # the paper's 128x128 model, D = 1024, batch 400, 50 epochs, lr 3e-4
     # paper: widths 32/64/128, 2 blocks per stage, D = 1024; here: half the widths, 1 block per
@@ -83,11 +83,11 @@ PRESETS: dict[str, dict] = {
     "cpu32": {"resolution": 32, "latent_dim": 128, "channels": (16, 32, 64),
               "blocks_per_stage": 1, "latent_channels": 16, "batch_size": 64, "max_steps": 1500,
               "lr": 1e-3, "lr_final": 1e-4, "warmup_steps": 100, "kl_warmup_steps": 500,
-              "eval_every": 250, "ckpt_every": 250, "threads": 1},
+              "eval_every": 250, "ckpt_every": 250, "threads": 1, "channels_last": True},
     "cpu64": {"resolution": 64, "latent_dim": 256, "channels": (16, 32, 64),
               "blocks_per_stage": 1, "latent_channels": 16, "batch_size": 32, "max_steps": 1500,
               "lr": 1e-3, "lr_final": 1e-4, "warmup_steps": 100, "kl_warmup_steps": 500,
-              "eval_every": 250, "ckpt_every": 250, "threads": 1},
+              "eval_every": 250, "ckpt_every": 250, "threads": 1, "channels_last": True},
     "tiny": {"resolution": 16, "latent_dim": 16, "channels": (8, 8), "blocks_per_stage": 1,
              "bottleneck_blocks": 1, "latent_channels": 8, "groups": 4, "batch_size": 16,
              "max_steps": 30, "lr": 3e-3, "lr_final": 3e-4, "warmup_steps": 3,
