@@ -29,13 +29,20 @@ def test_rows_cover_every_valid_position_and_mark_seen(setup):
     res_dir = root / "results"
     for ds in (seen, unseen):
         evaluate(run, ds, res_dir, batch_size=64, progress=False)
-    res = read_results(sorted(res_dir.glob("*.csv.gz")))
+    res = read_results(sorted(res_dir.glob("*.parquet")))
     for ds_path, flag in ((seen, 1), (unseen, 0)):
         ds = ShardedDataset(ds_path)
         name = ds.manifest["name"]
-        rows = (res["dataset"] == name) & (res["metric"] == "mse")
+        rows = (res["dataset"] == name) & (res["metric"] == "mse") & (res["k"] == 1)
         term = ds.column("terminated")[:, :-1]
         assert rows.sum() == (~term).sum()
+        for k in (2, 4, 8):  # forked rollouts at T = 1, 10, 100 (1000, 10000 do not fit)
+            kr = (res["dataset"] == name) & (res["metric"] == "mse") & (res["k"] == k)
+            assert set(res["t"][kr].tolist()) == {1, 10, 100}
+            for T in (1, 10, 100):
+                valid = ~term[:, T - 1:T + k - 1].any(1)
+                assert np.array_equal(np.sort(res["trajectory"][kr & (res["t"] == T)]),
+                                      np.nonzero(valid)[0])
         assert (res["seen"][rows] == flag).all()
         t = res["t"][rows]
         assert t.min() == 1 and t.max() == 199

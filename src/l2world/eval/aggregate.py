@@ -1,51 +1,59 @@
 """Aggregation of long-form results: error vs context length T in log-spaced bins, mean and
-95 % confidence interval over environments (each env's errors are averaged first)."""
+95 % confidence interval over environments (each env's errors are averaged first; the
+statistics themselves are ``eval.stats``)."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+
+from l2world.eval.stats import env_mean_ci, log_bins, mean_ci, per_env_mean
+
+__all__ = ["bme_pairs", "env_mean_ci", "error_in_range", "error_vs_context", "groups",
+           "log_bins", "mean_ci", "per_env_mean", "select"]
 
 
-def log_bins(t_max: int, per_octave: int = 2) -> np.ndarray:
-    """Bin edges [1, ..., t_max + 1) spaced evenly in log T (at least one integer per bin)."""
-    edges = np.unique(np.round(2 ** np.arange(0, np.log2(t_max + 1) + 1e-9, 1 / per_octave)))
-    edges = edges.astype(int)
-    return np.unique(np.append(edges[edges <= t_max], t_max + 1))
-
-
-def mean_ci(x: np.ndarray, level: float = 0.95) -> tuple[float, float]:
-    """Mean and the half-width of its t-based confidence interval (0 for a single value)."""
-    x = x[np.isfinite(x)]
-    if len(x) < 2:
-        return (float(x.mean()) if len(x) else np.nan), 0.0
-    half = stats.t.ppf(0.5 + level / 2, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
-    return float(x.mean()), float(half)
-
-
-def per_env_mean(env: np.ndarray, value: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    envs, inv = np.unique(env, return_inverse=True)
-    sums = np.bincount(inv, weights=value, minlength=len(envs))
-    counts = np.bincount(inv, minlength=len(envs))
-    return envs, sums / counts
-
-
-def groups(res: dict, metric: str = "mse"):
-    """Yield ((model, train_set, dataset), row mask) for rows of ``metric``."""
+def select(res: dict, metric: str, k: int = 1) -> np.ndarray:
+    """Row mask of ``metric`` at horizon k (per-env rows, k = -1, always; files without a k
+    column hold one-step rows only)."""
     m = res["metric"] == metric
-    keys = np.array([f"{a}\t{b}\t{c}" for a, b, c in
-                     zip(res["model"][m], res["train_set"][m], res["dataset"][m])], dtype=object)
-    idx = np.nonzero(m)[0]
-    for key in dict.fromkeys(keys.tolist()):
-        yield tuple(key.split("\t")), idx[keys == key]
+    if "k" in res:
+        m &= (res["k"] == k) | (res["k"] < 0)
+    elif k != 1:
+        m &= False
+    return m
 
 
-def error_vs_context(res: dict, per_octave: int = 2, metric: str = "mse") -> list[dict]:
-    """One curve per (model, dataset): T bin centres, mean error and CI half-width over envs.
+def groups(res: dict, metric: str = "mse", k: int = 1):
+    """Yield ((model, train_set, dataset), row indices) of the rows of ``metric`` at horizon k,
+    in the order the groups first appear."""
+    idx = np.nonzero(select(res, metric, k))[0]
+    if not len(idx):
+        return
+    if "group" in res:
+        code = res["group"][idx]
+    else:
+        keys = np.array([f"{a}\t{b}\t{c}" for a, b, c in
+                         zip(res["model"][idx], res["train_set"][idx], res["dataset"][idx])],
+                        dtype=object)
+        code = np.unique(keys, return_inverse=True)[1].ravel()
+    uniq, first = np.unique(code, return_index=True)
+    order = np.argsort(code, kind="stable")
+    bounds = np.searchsorted(code[order], uniq)
+    bounds = np.append(bounds, len(code))
+    for j in np.argsort(first):
+        rows = np.sort(idx[order[bounds[j]:bounds[j + 1]]])
+        r = rows[0]
+        yield (res["model"][r], res["train_set"][r], res["dataset"][r]), rows
+
+
+def error_vs_context(res: dict, per_octave: int = 2, metric: str = "mse", k: int = 1
+                     ) -> list[dict]:
+    """One curve per (model, dataset) at horizon k: T bin centres, mean error and CI
+    half-width over envs (k > 1 rows exist only at the evaluated T, so its bins hold those).
     Rows at T = 0 (no context, as in the theory lab's results) get their own bin, centred at
     0.5 so that log axes keep it."""
     curves = []
-    for (model, train_set, dataset), rows in groups(res, metric):
+    for (model, train_set, dataset), rows in groups(res, metric, k):
         t, v, env = res["t"][rows], res["value"][rows], res["env_id"][rows]
         edges = log_bins(int(t.max()), per_octave)
         if t.min() == 0:
@@ -66,15 +74,14 @@ def error_vs_context(res: dict, per_octave: int = 2, metric: str = "mse") -> lis
     return curves
 
 
-def error_in_range(res: dict, t_lo: int, t_hi: int, metric: str = "mse") -> dict:
-    """{(model, train_set, dataset): (mean, ci, n_envs)} of the error for T in [t_lo, t_hi]."""
+def error_in_range(res: dict, t_lo: int, t_hi: int, metric: str = "mse", k: int = 1) -> dict:
+    """{(model, train_set, dataset): (mean, ci, n_envs)} of the metric for T in [t_lo, t_hi]."""
     out = {}
-    for key, rows in groups(res, metric):
+    for key, rows in groups(res, metric, k):
         t = res["t"][rows]
         sel = rows[(t >= t_lo) & (t <= t_hi)]
         if len(sel):
-            _, env_means = per_env_mean(res["env_id"][sel], res["value"][sel])
-            out[key] = (*mean_ci(env_means), len(env_means))
+            out[key] = env_mean_ci(res["env_id"][sel], res["value"][sel])
     return out
 
 

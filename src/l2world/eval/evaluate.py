@@ -2,19 +2,24 @@
 
 One recurrent pass per trajectory (constant memory, batched over trajectories) gives the
 one-step prediction metrics of o_{t+1} at every position t (the model's ``errors``: normalised
-MSE for raw states; PSNR, pixel and latent MSE for images). ``restarts=(w, ...)`` adds the
+MSE for raw states; PSNR, SSIM, pixel and latent MSE for images), rows with k = 1; at each
+context length T of ``contexts`` the state is forked and rolled out k steps (``eval.rollout``),
+rows with k in ``horizons`` (k > 1) at t = T. ``restarts=(w, ...)`` adds the
 horizon control: the same prediction with the state restarted w steps before t (context
 o_{t-w+1..t} only), written as metric ``<metric>@w<w>``; w = 1 is the model at T = 1. A model
 that learns in context loses more the smaller w is; one that only uses the last frames does
-not. Cart-pole sets also get the best-matching error of every environment. Results are written
-to a temporary name and renamed when complete, so a killed evaluation leaves no results file.
+not. Cart-pole sets also get the best-matching error of every environment.
+
+Results go to ``OUT/<run>__<dataset>__step<NNNNNNN>__seed<S>.parquet`` (one file per run,
+checkpoint step, dataset and eval seed, so an early and the final checkpoint never overwrite
+each other), written to a temporary name and renamed when complete, with the evaluation config
+and counts in the ``.json`` beside it (docs/metrics.md).
 """
 
 from __future__ import annotations
 
-import json
-import os
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +28,9 @@ from tqdm import tqdm
 
 from l2world.data.format import ShardedDataset, read_json, write_json_atomic
 from l2world.data.spec import spec_of
-from l2world.eval.results import write_rows
+from l2world.errors import L2WorldError
+from l2world.eval.results import ResultsWriter
+from l2world.eval.rollout import mask_invalid, stream_rollouts
 from l2world.models.base import WorldModel
 from l2world.train.data import gather, to_tensors
 from l2world.train.run import load_run
@@ -31,22 +38,39 @@ from l2world.train.run import load_run
 ENV_KEYS = ("env_id", "task_id")  # per-trajectory env identifier, cart-pole then maze
 
 
-def _at(x: dict, t) -> dict:
-    return {k: v[:, t] for k, v in x.items()}
+class EvalError(L2WorldError, ValueError):
+    """An evaluation setting out of range."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    contexts: tuple[int, ...] = (1, 10, 100, 1000, 10000)  # T of the forked rollouts (those < L)
+    horizons: tuple[int, ...] = (1, 2, 4, 8)  # k of the forked rollouts (those with T + k <= L)
+    restarts: tuple[int, ...] = ()  # w of the horizon control (metric <m>@w<w>)
+    restart_t_min: int = 101  # restarted predictions at positions t >= this ...
+    restart_stride: int = 10  # ... every this many steps
+    batch_size: int = 512  # trajectories per batch
+    seed: int = 0  # eval seed: part of the results key; seeds torch and numpy
+    bme_transitions: int = 256  # cart-pole: transitions per env of the best-matching error
+
+    def __post_init__(self):
+        for key in ("contexts", "horizons", "restarts"):
+            v = tuple(sorted(set(int(i) for i in getattr(self, key))))
+            if v and v[0] < 1:
+                raise EvalError(f"evaluate {key}: values must be >= 1, got {v[0]}")
+            object.__setattr__(self, key, v)
+        if not self.horizons:
+            raise EvalError("evaluate horizons: at least one k (1 = one-step only)")
+        for key in ("restart_t_min", "restart_stride", "batch_size", "bme_transitions"):
+            if getattr(self, key) < 1:
+                raise EvalError(f"evaluate {key} must be >= 1, got {getattr(self, key)}")
 
 
 @torch.no_grad()
 def stream_errors(model: WorldModel, x: dict) -> dict[str, np.ndarray]:
     """{metric: [N, T-1]} of the recurrent one-step prediction of o_{t+1} from the whole
     context o_1..o_t (NaN where the model has no valid target)."""
-    T = next(iter(x.values())).shape[1]
-    out: dict[str, list] = {}
-    state = None
-    for t in range(T - 1):
-        pred, state = model.step(_at(x, t), state)
-        for k, v in model.errors(pred, _at(x, t), _at(x, t + 1)).items():
-            out.setdefault(k, []).append(v.float().cpu())
-    return {k: torch.stack(v, 1).numpy().astype(np.float64) for k, v in out.items()}
+    return stream_rollouts(model, x)[0]
 
 
 @torch.no_grad()
@@ -71,13 +95,22 @@ def restart_positions(T: int, w: int, t_min: int, stride: int) -> np.ndarray:
     return np.arange(max(w - 1, t_min - 1), T - 1, stride)
 
 
+def results_path(out: Path, run: str, dataset: str, step: int, seed: int) -> Path:
+    """The results file of one (run, dataset, checkpoint step, eval seed)."""
+    return Path(out) / f"{run}__{dataset}__step{step:07d}__seed{seed}.parquet"
+
+
 def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: int = 512,
              checkpoint: str | Path | None = None, bme_transitions: int = 256,
              device: str = "cpu", progress: bool = True, restarts=(), restart_t_min: int = 101,
-             restart_stride: int = 10, threads: int = 0) -> Path:
+             restart_stride: int = 10, threads: int = 0, contexts=EvalConfig.contexts,
+             horizons=EvalConfig.horizons, seed: int = 0) -> Path:
+    cfg = EvalConfig(contexts, horizons, restarts, restart_t_min, restart_stride, batch_size,
+                     seed, bme_transitions)
     run, out = Path(run), Path(out)
     if threads > 0:
         torch.set_num_threads(threads)
+    torch.manual_seed(cfg.seed)
     model, meta = load_run(run, checkpoint, device)
     ds = ShardedDataset(dataset)
     spec = spec_of(ds.manifest, f"{dataset}/manifest.json")
@@ -86,46 +119,60 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
     if ds.manifest.get("split") != "eval":
         print(f"note: {dataset} is a training set ({ds.manifest['name']}), evaluating anyway")
     name, train_set, ds_name = run.name, meta["dataset"]["name"], ds.manifest["name"]
+    step = meta["checkpoint"]["step"]
     train_ids = set(read_json(run / "train_envs.json")["ids"])
-    path = out / f"{name}__{ds_name}.csv.gz"
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    path = results_path(out, name, ds_name, step, cfg.seed)
+    writer = ResultsWriter(path, name, train_set, ds_name, step, cfg.seed)
     t0 = time.perf_counter()
     dev = next(model.parameters()).device
-    mode = "wt"
-    for a in tqdm(range(0, len(ds), batch_size), desc=f"evaluate {name} on {ds_name}",
-                  disable=not progress, dynamic_ncols=True):
-        idx = np.arange(a, min(a + batch_size, len(ds)))
-        b = gather(ds, idx, None, 0, keys + ([env_key] if env_key else []))
-        env = b.pop(env_key) if env_key else idx
-        x = model.prepare_inputs(to_tensors(b, dev))
-        T = next(iter(x.values())).shape[1]
-        seen = np.isin(env, list(train_ids))
-        results = [(m, v, np.arange(T - 1)) for m, v in stream_errors(model, x).items()]
-        for w in restarts:
-            pos = restart_positions(T, w, restart_t_min, restart_stride)
-            if len(pos):
-                results += [(f"{m}@w{w}", v, pos)
-                            for m, v in restart_errors(model, x, w, pos).items()]
-        out.mkdir(parents=True, exist_ok=True)  # after the first read: a bad set makes no dir
-        for metric, err, pos in results:
-            ok = ~np.isnan(err)
-            grid = lambda v: np.broadcast_to(v, err.shape)[ok]  # noqa: E731
-            write_rows(tmp, name, train_set, ds_name, grid(env[:, None]), grid(seen[:, None]),
-                       grid(idx[:, None]), grid(pos[None, :] + 1), metric, err[ok], mode)
-            mode = "at"
-    info = {"model": name, "model_name": model.name, "train_set": train_set,
-            "dataset": ds_name, "dataset_path": str(Path(dataset).resolve()),
-            "checkpoint": meta["checkpoint"], "n_trajectories": len(ds), "restarts": list(restarts),
-            "seconds": None}
-    if ds.manifest.get("kind") == "cartpole":
-        info.update(_cartpole_bme(ds, tmp, name, train_set, ds_name, run, bme_transitions))
-    os.replace(tmp, path)
+    try:
+        for a in tqdm(range(0, len(ds), cfg.batch_size), desc=f"evaluate {name} on {ds_name}",
+                      disable=not progress, dynamic_ncols=True):
+            idx = np.arange(a, min(a + cfg.batch_size, len(ds)))
+            b = gather(ds, idx, None, 0, keys + ([env_key] if env_key else []))
+            env = b.pop(env_key) if env_key else idx
+            x = model.prepare_inputs(to_tensors(b, dev))
+            _write_batch(writer, model, x, cfg, env, np.isin(env, list(train_ids)), idx)
+        info = {"model": name, "model_name": model.name, "train_set": train_set,
+                "dataset": ds_name, "dataset_path": str(Path(dataset).resolve()),
+                "checkpoint": meta["checkpoint"], "n_trajectories": len(ds),
+                "config": asdict(cfg), "seconds": None}
+        if ds.manifest.get("kind") == "cartpole":
+            info.update(_cartpole_bme(ds, writer, run, cfg.bme_transitions))
+        writer.commit()
+    except BaseException:
+        writer.abort()
+        raise
     info["seconds"] = round(time.perf_counter() - t0, 2)
-    write_json_atomic(out / f"{name}__{ds_name}.json", info)
+    write_json_atomic(path.with_suffix(".json"), info)
     return path
 
 
-def _cartpole_bme(ds, tmp: Path, name, train_set, ds_name, run: Path, n_transitions: int) -> dict:
+def _write_batch(writer: ResultsWriter, model: WorldModel, x: dict, cfg: EvalConfig,
+                 env: np.ndarray, seen: np.ndarray, idx: np.ndarray) -> None:
+    """The rows of one batch of trajectories: one-step (k = 1) at every t, forked k > 1 at
+    t = T in cfg.contexts, restarted one-step (metric <m>@w<w>) where asked."""
+    T = next(iter(x.values())).shape[1]
+    stream, forked = stream_rollouts(model, x, cfg.contexts, cfg.horizons)
+    forked = mask_invalid(forked, stream, cfg.contexts, cfg.horizons)
+    results = [(m, v, np.arange(T - 1) + 1, 1) for m, v in stream.items()]
+    ctx = np.array(cfg.contexts)
+    for i, k in enumerate(cfg.horizons):
+        if k > 1:
+            results += [(m, g[:, :, i], ctx, k) for m, g in forked.items()]
+    for w in cfg.restarts:
+        pos = restart_positions(T, w, cfg.restart_t_min, cfg.restart_stride)
+        if len(pos):
+            results += [(f"{m}@w{w}", v, pos + 1, 1)
+                        for m, v in restart_errors(model, x, w, pos).items()]
+    for metric, err, t, k in results:
+        ok = ~np.isnan(err)
+        grid = lambda v: np.broadcast_to(v, err.shape)[ok]  # noqa: E731
+        writer.add(grid(env[:, None]), grid(seen[:, None]), grid(idx[:, None]),
+                   grid(t[None, :]), k, metric, err[ok])
+
+
+def _cartpole_bme(ds, writer: ResultsWriter, run: Path, n_transitions: int) -> dict:
     """Best-matching error rows of every env (a cart-pole plug-in: it needs the simulator)."""
     from l2world.data.generate import load_env_table
     from l2world.eval.bme import best_matching_error
@@ -135,8 +182,7 @@ def _cartpole_bme(ds, tmp: Path, name, train_set, ds_name, run: Path, n_transiti
                                           cat["env_id"], train_params, n_transitions)
     seen_ids = set(train_ids.tolist())
     seen = np.array([e in seen_ids for e in envs.tolist()])
-    minus = -np.ones(len(envs), dtype=np.int64)
-    write_rows(tmp, name, train_set, ds_name, envs, seen, minus, minus, "bme", bme, "at")
+    writer.add(envs, seen, -1, -1, -1, "bme", bme)
     return {"n_envs": int(len(envs)), "n_seen_envs": int(seen.sum()),
             "best_matching_train_env_id": dict(zip(map(str, envs.tolist()),
                                                    train_ids[best].tolist()))}

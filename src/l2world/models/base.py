@@ -7,6 +7,7 @@ Contract (the trainer and the evaluator use nothing else):
     loss, logs, state = model.loss(batch, state)                 # training segment, see below
     pred, state = model.step(x_t, state)                         # one step, constant memory
     errors = model.errors(pred, x_t, x_next)                     # {metric: [B]} of o_{t+1}
+    x_next_in = model.as_input(pred, x_true_next)                # optional: feed pred back
     x = model.prepare_inputs(x)                                  # optional batched precompute
     state2 = copy_state(state)                                   # cheap fork for rollouts
 
@@ -83,6 +84,13 @@ class WorldModel(nn.Module):
 
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
         raise NotImplementedError
+
+    def as_input(self, pred, x_true: dict) -> dict:
+        """Optional, for k-step rollouts: the next step's input built from the prediction
+        ``pred`` of o_{t+1} (as ``step`` returned it) and the true step dict ``x_true`` of t+1,
+        of which only the action and episode keys may be used (never its observation)."""
+        raise ModelError(f"model {self.name!r} cannot feed back its predictions (no as_input): "
+                         "evaluate with --horizons 1")
 
     def config_dict(self) -> dict:
         return asdict(self.cfg)

@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from l2world.data.spec import DataSpec
 from l2world.models.base import ModelError, WorldModel, register
 from l2world.models.sequence import SequenceConfig, SequenceModel
+from l2world.models.ssim import ssim
 from l2world.models.vae import VAE, VAEConfig, frames_to_input, psnr, read_checkpoint
 from l2world.models.world_model import LatentDecoder
 
@@ -235,6 +236,10 @@ class ImageWorldModel(WorldModel):
         h, state = self.seq.step(e, state)
         return self._predict(h)[0], state
 
+    def as_input(self, pred, x_true: dict) -> dict:
+        """Predicted latent s_hat [B, Z] -> the next step's input, with the true action."""
+        return {self.spec.obs_key: pred, "action": x_true["action"]}
+
     @torch.no_grad()
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
         """Per trajectory [B]: latent MSE; with frames also PSNR (peak 1, per frame) and pixel
@@ -247,6 +252,7 @@ class ImageWorldModel(WorldModel):
             img = self.vae.decode(pred)
             out["psnr"] = psnr(img, truth)
             out["pixel_mse"] = ((img - truth) ** 2).flatten(1).mean(1)
+            out["ssim"] = ssim(img, truth)
             out["psnr_copy_last"] = psnr(frames_to_input(x["frames"]), truth)
             out["psnr_vae"] = psnr(self.vae.decode(target), truth)
         return out

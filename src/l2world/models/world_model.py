@@ -151,6 +151,15 @@ class RawWorldModel(WorldModel):
         h, state = self.seq.step(self._tokens(z, action, reset), state)
         return z + self.obs_dec(self.latent_dec(h)), state
 
+    def as_input(self, pred, x_true: dict) -> dict:
+        """Prediction z_hat [B, O] (normalised) -> the next step's input in o units, with the
+        true action; reset 0, because the predicted state continues the episode."""
+        s = self.spec
+        x = {**x_true, s.obs_key: pred * self.obs_scale + self.obs_mean}
+        if s.reset_key:
+            x[s.reset_key] = torch.zeros_like(x_true[s.reset_key])
+        return x
+
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
         """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode."""
         err = ((pred - self.normalise(x_next[self.spec.obs_key])) ** 2).mean(-1)
