@@ -1,10 +1,9 @@
 """``l2world demo`` end to end at the tiniest scale: the report's numbers are the results'."""
 
-import csv
-import gzip
 import re
 from collections import defaultdict
 
+import pyarrow.parquet as pq
 import pytest
 
 from l2world.cli import main
@@ -23,10 +22,16 @@ def demo_out(tmp_path_factory):
 
 
 def results_rows(path):
-    """[(env_id, t, metric, value)] of one results file, read with the csv module alone."""
-    with gzip.open(path, "rt") as f:
-        return [(r["env_id"], int(r["t"]), r["metric"], float(r["value"]))
-                for r in csv.DictReader(f)]
+    """[(env_id, t, metric, value)] of the one-step and per-env rows (k = 1, -1) of one
+    results file, read with pyarrow alone."""
+    t = pq.read_table(path).to_pydict()
+    return [(e, tt, m, v) for e, tt, k, m, v in zip(t["env_id"], t["t"], t["k"], t["metric"],
+                                                    t["value"]) if k in (1, -1)]
+
+
+def results_file(out, model, dataset):
+    (path,) = (out / "results").glob(f"{model}__{dataset}__step*__seed0.parquet")
+    return path
 
 
 def mean_over_envs(rows, lo, hi):
@@ -50,15 +55,14 @@ def report_table(md):
 
 def test_report_numbers_are_recomputed_from_the_results_files(demo_out):
     md = (demo_out / "report" / "report.md").read_text()
-    files = sorted((demo_out / "results").glob("*.csv.gz"))
-    assert [f.name for f in files] == sorted(f"{m}__{d}.csv.gz" for m in TRAIN_SETS
-                                             for d in EVAL_SETS)
-    built_from = re.findall(r"`([^`]+\.csv\.gz)`", md.split("\n\n")[1])
+    files = sorted((demo_out / "results").glob("*.parquet"))
+    assert files == sorted(results_file(demo_out, m, d) for m in TRAIN_SETS for d in EVAL_SETS)
+    built_from = re.findall(r"`([^`]+\.parquet)`", md.split("\n\n")[1])
     assert sorted(built_from) == [str(f) for f in files]
     table = report_table(md)
     assert set(table) == {(d, m) for m in TRAIN_SETS for d in EVAL_SETS}
     for f in files:
-        model, dataset = f.name[: -len(".csv.gz")].split("__")
+        model, dataset = f.name.split("__")[:2]
         rows = results_rows(f)
         for (lo, hi), shown in zip(RANGES, table[dataset, model]):
             assert shown == pytest.approx(mean_over_envs(rows, lo, hi), rel=5e-3), \
@@ -76,7 +80,7 @@ def test_bme_table_is_the_mean_of_the_bme_rows(demo_out):
     for line in bme_rows:
         dataset, train_set, model, envs, mean_bme = (p.strip() for p in
                                                      line.strip("|").split("|")[:5])
-        rows = results_rows(demo_out / "results" / f"{model}__{dataset}.csv.gz")
+        rows = results_rows(results_file(demo_out, model, dataset))
         bme = [v for _, _, metric, v in rows if metric == "bme"]
         assert int(envs) == len(bme)
         assert float(mean_bme) == pytest.approx(sum(bme) / len(bme), rel=5e-3)

@@ -56,7 +56,8 @@ def _evaluate(a):
     for ds in a.dataset:
         path = evaluate(a.run, ds, a.out, batch_size=a.batch_size, checkpoint=a.checkpoint,
                         device=a.device, progress=not a.no_progress, restarts=a.restart,
-                        threads=a.threads)
+                        threads=a.threads, contexts=a.contexts, horizons=a.horizons,
+                        seed=a.seed)
         print(f"results: {path}")
 
 
@@ -132,7 +133,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--compile", action="store_true", help="torch.compile the model")
     t.set_defaults(func=_train)
 
-    e = sub.add_parser("evaluate", help="one-step error vs context length on eval sets")
+    e = sub.add_parser("evaluate", help="one-step and k-step errors vs context length T")
     e.add_argument("--run", required=True, metavar="RUN")
     e.add_argument("--dataset", required=True, nargs="+", metavar="EVALDIR")
     e.add_argument("--out", required=True, metavar="RESULTS", help="results directory")
@@ -144,6 +145,14 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--restart", nargs="*", type=int, default=[], metavar="W",
                    help="horizon control: also predict with the state restarted W steps "
                    "before each position t >= 101 (every 10th), metric <m>@w<W>")
+    e.add_argument("--contexts", nargs="+", type=int, default=[1, 10, 100, 1000, 10000],
+                   metavar="T", help="context lengths T at which the state is forked and rolled "
+                   "out k steps (those shorter than the trajectories)")
+    e.add_argument("--horizons", nargs="+", type=int, default=[1, 2, 4, 8], metavar="K",
+                   help="rollout horizons k (k = 1: the one-step prediction, at every T; "
+                   "k > 1 feeds the model's predictions back with the true actions)")
+    e.add_argument("--seed", type=int, default=0,
+                   help="eval seed (part of the results file's key)")
     e.set_defaults(func=_evaluate)
 
     r = sub.add_parser("report", help="figures and tables from results files")

@@ -147,3 +147,37 @@ def test_report_on_another_metric_with_t0(tmp_path):
     assert (tmp_path / "rep" / "error_vs_context.png").is_file()
     with pytest.raises(L2WorldError, match="metric 'mse' is not in the results; present: tv"):
         report([f], tmp_path / "rep2", metric="mse")
+
+
+def test_checkpoints_and_seeds_of_one_run_are_kept_apart(setup, tmp_path):
+    """An early and the final checkpoint (and another eval seed) get their own results files
+    and their own rows in the report; the eval config is saved beside each."""
+    import json
+    root, run, seen, _ = setup
+    ckpt = torch.load(run / "ckpt.pt", weights_only=False)
+    ckpt["step"] = 1
+    torch.save(ckpt, tmp_path / "early.pt")
+    out = tmp_path / "res"
+    paths = [evaluate(run, seen, out, progress=False, horizons=(1, 2)),
+             evaluate(run, seen, out, progress=False, checkpoint=tmp_path / "early.pt",
+                      horizons=(1, 2)),
+             evaluate(run, seen, out, progress=False, seed=3, horizons=(1, 2))]
+    assert [p.name for p in paths] == [f"tiny4__eval-seen-4envs__step{s:07d}__seed{e}.parquet"
+                                       for s, e in ((3, 0), (1, 0), (3, 3))]
+    cfg = json.loads(paths[1].with_suffix(".json").read_text())
+    assert cfg["config"]["horizons"] == [1, 2] and cfg["checkpoint"]["step"] == 1
+    res = read_results(paths)
+    assert set(res["model"].tolist()) == {"tiny4@3/seed0", "tiny4@1/seed0", "tiny4@3/seed3"}
+    md = report([out], tmp_path / "rep").read_text()
+    assert "| tiny4@1/seed0 |" in md and "| tiny4@3/seed0 |" in md
+    assert read_results(paths[:1])["model"][0] == "tiny4"  # one checkpoint: the run's name
+
+
+def test_old_csv_results_are_still_read(tmp_path):
+    from l2world.eval.results import write_rows
+    f = tmp_path / "old.csv.gz"
+    write_rows(f, "m", "s", "d", np.array([4, 4, 5]), np.ones(3, bool), np.arange(3),
+               np.array([1, 2, -1]), "mse", np.array([1.0, 2.0, 3.0]))
+    res = read_results([f])
+    assert res["k"].tolist() == [1, 1, -1] and res["step"].tolist() == [-1] * 3
+    assert res["env_id"].tolist() == ["4", "4", "5"]
