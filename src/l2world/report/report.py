@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 from l2world.errors import L2WorldError  # noqa: E402
 from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  # noqa: E402
 from l2world.eval.results import read_results, result_files  # noqa: E402
+from l2world.report.tables import paper_tables  # noqa: E402
 from l2world.report.html import write_html  # noqa: E402
 
 DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]
@@ -201,6 +202,7 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
     for m, (label, _) in REFERENCES.get(metric, {}).items():
         if m in present:
             md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]
+    md += paper_tables(res, metric)
     if metric == "mse":
         pairs = bme_pairs(res)
         plot_bme(pairs, out / "bme.png")
