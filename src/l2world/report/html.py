@@ -16,6 +16,7 @@ import html
 import json
 import re
 import shlex
+from dataclasses import asdict
 from pathlib import Path
 
 import markdown
@@ -103,15 +104,28 @@ def train_command(meta: dict, run: Path) -> str:
     return shlex.join(args)
 
 
-def evaluate_command(info: dict, run: Path, results_dir: Path) -> str:
+EVAL_FLAGS = {"contexts": "--contexts", "horizons": "--horizons", "restarts": "--restart",
+              "seed": "--seed", "batch_size": "--batch-size"}
+
+
+def evaluate_command(info: dict, run: Path, results_dir: Path) -> tuple[str, dict]:
+    """(the ``l2world evaluate`` command of an evaluation's sidecar, its settings that differ
+    from the defaults and have no command-line flag: set through the Python API)."""
+    from l2world.eval.evaluate import EvalConfig
     args = ["l2world", "evaluate", "--run", str(run), "--dataset", info["dataset_path"],
             "--out", str(results_dir)]
     ckpt = Path(info["checkpoint"]["path"])
     if ckpt != run / "ckpt.pt":
         args += ["--checkpoint", str(ckpt)]
-    if info.get("restarts"):
-        args += ["--restart", *map(str, info["restarts"])]
-    return shlex.join(args)
+    cfg = info.get("config", {"restarts": info.get("restarts", [])})
+    default = asdict(EvalConfig())
+    changed = {k: v for k, v in cfg.items()
+               if k in default and v != (list(default[k]) if isinstance(default[k], tuple)
+                                         else default[k])}
+    for key, value in changed.items():
+        if key in EVAL_FLAGS:
+            args += [EVAL_FLAGS[key], *map(str, value if isinstance(value, list) else [value])]
+    return shlex.join(args), {k: v for k, v in changed.items() if k not in EVAL_FLAGS}
 
 
 def _pre(text: str) -> str:
@@ -147,9 +161,12 @@ def runs_section(files) -> str:
         for info, run, res_dir in evals:
             cells = [run.name, info["dataset"], info["checkpoint"].get("step"),
                      info.get("n_trajectories"), info.get("seconds")]
+            cmd, api = evaluate_command(info, run, res_dir)
+            extra = (" <span class=\"note\">(and, through the Python API: "
+                     + html.escape(", ".join(f"{k}={v}" for k, v in api.items())) + ")</span>"
+                     if api else "")
             out.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells)
-                       + f"<td><code>{html.escape(evaluate_command(info, run, res_dir))}"
-                       "</code></td></tr>")
+                       + f"<td><code>{html.escape(cmd)}</code>{extra}</td></tr>")
         out.append("</table>")
     if missing:
         out.append('<p class="note">No run found for (sidecar or run directory missing): '

@@ -9,6 +9,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from l2world.errors import L2WorldError  # noqa: E402
@@ -28,6 +29,9 @@ METRICS = {"psnr": "one-step PSNR of o_{T+1} (dB, peak 1; higher is better)",
            "mse": "one-step error (normalised MSE)",
            "tv": "TV to the true next-state distribution"}
 HIGHER_IS_BETTER = {"psnr"}
+# the same for the k-step prediction of o_{T+k}
+K_METRICS = {"psnr": "PSNR of o_{T+k} (dB, peak 1; higher is better)",
+             "mse": "error of o_{T+k} (normalised MSE)"}
 # reference curves drawn with a metric when the results hold them (image models): copying the
 # last frame, the model restarted at every step (T = 1), and the VAE's reconstruction ceiling
 REFERENCES = {"psnr": {"psnr_copy_last": ("copy last frame", ":"),
@@ -73,7 +77,29 @@ def _series(curves) -> str:
     return "train_set" if all(len(m) == 1 for m in per_set.values()) else "model"
 
 
-def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None) -> None:
+def _panel_title(ds: str, curves) -> str:
+    """The dataset's title, or its name with whether its envs were seen in training."""
+    if ds in TITLES:
+        return TITLES[ds]
+    seen = [c.get("seen_fraction") for c in curves if c["dataset"] == ds]
+    seen = [f for f in seen if f is not None]
+    if not seen:
+        return ds
+    f = float(np.mean(seen))
+    return f"{ds} ({'seen' if f == 1 else 'unseen' if f == 0 else f'{f:.0%} seen'})"
+
+
+def _plain_log_ticks(ax, t) -> None:
+    """T tick labels as 1, 10, 100 (not 10^0, ...), and the minor ones where T spans less
+    than a decade (else the axis would show one label or 2 x 10^0)."""
+    fmt = mticker.FuncFormatter(lambda v, _: f"{v:g}")
+    ax.xaxis.set_major_formatter(fmt)
+    if len(t) and t.max() < 10 * t.min():
+        ax.xaxis.set_minor_formatter(fmt)
+
+
+def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
+                          title: str | None = None, ylabel: str | None = None) -> None:
     """Curves of ``metric`` vs T per dataset panel; ``refs`` {label: (curves, line style)} are
     drawn in the colour of their model, thinner, with their own line style."""
     datasets = _ordered([c["dataset"] for c in curves], DATASET_ORDER)
@@ -83,8 +109,9 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None) ->
     sets = _ordered([c["train_set"] for c in curves], TRAIN_ORDER)
     ls = {t: LINESTYLES[i % len(LINESTYLES)] if by == "model" else "-"
           for i, t in enumerate(sets)}
-    fig, axes = plt.subplots(1, len(datasets), figsize=(4.6 * len(datasets), 3.8), sharey=True,
-                             squeeze=False)
+    # one panel gets room for the suptitle and the axis label
+    fig, axes = plt.subplots(1, len(datasets), figsize=(max(4.6 * len(datasets), 7.5), 3.8),
+                             sharey=True, squeeze=False)
     refs = refs or {}
     means = np.concatenate([c["mean"] for c in curves])
     means = means[np.isfinite(means) & (means > 0)]
@@ -108,13 +135,15 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None) ->
         # would otherwise squash the curves
         ax.set(xscale="log", yscale="log" if log_y else "linear", xlabel="context length T",
                ylim=ylim,
-               title=TITLES.get(ds, ds))
+               title=_panel_title(ds, curves))
         ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel(METRICS.get(metric, metric))
+        _plain_log_ticks(ax, np.concatenate([c["T"] for c in curves if c["dataset"] == ds]))
+    label = ylabel or METRICS.get(metric, metric)
+    axes[0][0].set_ylabel(label, fontsize=9 if len(label) > 40 else None)
     outside = dict(loc="upper left", bbox_to_anchor=(1.02, 1)) if len(models) * len(sets) > 6 \
         else {}
     axes[0][-1].legend(title="training set (model)", fontsize=8, **outside)
-    fig.suptitle(f"Prediction error ({metric}) vs context (mean, 95% CI over envs)")
+    fig.suptitle(title or f"Prediction error ({metric}) vs context (mean, 95% CI over envs)")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -138,7 +167,7 @@ def plot_bme(pairs, path: Path) -> None:
         ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="error = BME")
         ax.set(xscale="log", yscale="log", xlim=(lo, hi), ylim=(lo, hi),
                xlabel="best-matching error (BME)", ylabel="model error at T > 100",
-               title=TITLES.get(ds, ds))
+               title=_panel_title(ds, curves))
         ax.grid(True, which="both", alpha=0.3)
     axes[0][-1].legend(fontsize=8)
     fig.tight_layout()
@@ -179,6 +208,37 @@ def bme_table(pairs) -> str:
     return "\n".join(lines)
 
 
+def horizons(res: dict, metric: str) -> list[int]:
+    """The rollout horizons k > 1 the results hold for ``metric``."""
+    if "k" not in res:
+        return []
+    return sorted({int(k) for k in np.unique(res["k"][res["metric"] == metric]) if k > 1})
+
+
+def k_step_figures(res: dict, out: Path, metric: str) -> list[str]:
+    """One figure per horizon k > 1 (seen and unseen panels, as the one-step figure) and its
+    Markdown; the references that were rolled out too are drawn with it."""
+    ks = horizons(res, metric)
+    if not ks:
+        return []
+    md = ["## k-step predictions", "",
+          f"{K_METRICS.get(metric, metric)}: the autoregressive prediction of o_(T+k) after a "
+          "context of T steps, the model's own predictions fed back with the true actions "
+          "(docs/metrics.md); mean ± 95% CI over environments. The copy-last reference copies "
+          "o_T.", ""]
+    present = set(res["metric"].tolist())
+    for k in ks:
+        refs = {label: (error_vs_context(res, metric=m, k=k), style)
+                for m, (label, style) in REFERENCES.get(metric, {}).items()
+                if m in present and k in horizons(res, m)}
+        name = f"error_vs_context_k{k}.png"
+        plot_error_vs_context(error_vs_context(res, metric=metric, k=k), out / name, metric,
+                              refs, title=f"{k}-step prediction ({metric}) vs context "
+                              "(mean, 95% CI over envs)", ylabel=K_METRICS.get(metric))
+        md += [f"![k = {k}]({name})", ""]
+    return md
+
+
 def report(results, out: str | Path, metric: str | None = None) -> Path:
     """Figures and a Markdown table from results files; ``metric`` None picks the error metric
     the results hold (mse for the world models, tv for the theory lab)."""
@@ -203,6 +263,7 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
         if m in present:
             md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]
     md += paper_tables(res, metric)
+    md += k_step_figures(res, out, metric)
     if metric == "mse":
         pairs = bme_pairs(res)
         plot_bme(pairs, out / "bme.png")

@@ -5,7 +5,7 @@ example predictions and failure cases).
 For each shown trajectory every model streams the true context o_1..o_T once through its
 recurrent form; at each T of the list the state is copied and rolled out k steps
 autoregressively: the prediction of o_{T+j} is fed back as the next input with the true action
-a_{T+j} (``model.as_input`` where the model has it), so the stream itself is never disturbed.
+a_{T+j} (``model.as_input``), so the stream itself is never disturbed.
 Predicted latents are decoded by the model's frozen VAE. ``pick="worst"`` searches the first
 ``search`` trajectories and shows those with the lowest PSNR averaged over models, T and k
 (the largest errors, as in the paper's failure-case figure); ``pick="first"`` shows the first.
@@ -63,13 +63,6 @@ def _at(x: dict, t: int) -> dict:
     return {k: v[:, t] for k, v in x.items()}
 
 
-def _as_input(model: WorldModel, pred, x_true: dict) -> dict:
-    """The model's own prediction of o_{t} as its input at step t, with the true action."""
-    if hasattr(model, "as_input"):
-        return model.as_input(pred, x_true)
-    return {model.spec.obs_key: pred, "action": x_true["action"]}
-
-
 def _decode(model: WorldModel, pred) -> torch.Tensor:
     """Predicted latents [N, Z] -> images [N, 3, H, W] in [0, 1] through the frozen VAE."""
     return model.vae.decode(pred)
@@ -94,7 +87,7 @@ def rollouts(model: WorldModel, x: dict, ts, k: int) -> tuple[np.ndarray, np.nda
             per_psnr.append(psnr(img, frames_to_input(truth[:, T + j])))
             per_k.append((img.clamp(0, 1) * 255).round().to(torch.uint8).movedim(-3, -1))
             if j + 1 < k:
-                p, s = model.step(_as_input(model, p, _at(x, T + j)), s)
+                p, s = model.step(model.as_input(p, _at(x, T + j)), s)
         frames.append(torch.stack(per_k, 1))
         scores.append(torch.stack(per_psnr, 1))
     return (torch.stack(frames, 1).cpu().numpy(),
