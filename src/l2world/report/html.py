@@ -138,8 +138,9 @@ def runs_section(files) -> str:
     evals, missing = [], []
     for f in files:
         side = sidecar(Path(f))
-        info = read_json(side) if side else None
-        run = run_dir(info["checkpoint"]["path"]) if info else None
+        info = read_json(side) if side else {}
+        ckpt = (info.get("checkpoint") or {}).get("path")
+        run = run_dir(ckpt) if ckpt else None  # None: no sidecar, or not an evaluation's
         if run is None:
             missing.append(str(f))
             continue

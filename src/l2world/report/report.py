@@ -167,7 +167,7 @@ def plot_bme(pairs, path: Path) -> None:
         ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="error = BME")
         ax.set(xscale="log", yscale="log", xlim=(lo, hi), ylim=(lo, hi),
                xlabel="best-matching error (BME)", ylabel="model error at T > 100",
-               title=_panel_title(ds, curves))
+               title=TITLES.get(ds, ds))
         ax.grid(True, which="both", alpha=0.3)
     axes[0][-1].legend(fontsize=8)
     fig.tight_layout()
