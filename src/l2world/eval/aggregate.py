@@ -8,7 +8,7 @@ import numpy as np
 
 from l2world.eval.stats import env_mean_ci, log_bins, mean_ci, per_env_mean
 
-__all__ = ["bme_pairs", "env_mean_ci", "error_in_range", "error_vs_context", "groups",
+__all__ = ["bme_pairs", "env_mean_ci", "env_of", "error_in_range", "error_vs_context", "groups",
            "log_bins", "mean_ci", "per_env_mean", "select"]
 
 
@@ -21,6 +21,12 @@ def select(res: dict, metric: str, k: int = 1) -> np.ndarray:
     elif k != 1:
         m &= False
     return m
+
+
+def env_of(res: dict, rows) -> np.ndarray:
+    """The env of each row, as ints where ``read_results`` gave them (sorting ints is far
+    faster than sorting names), else the ids themselves."""
+    return res["env_code" if "env_code" in res else "env_id"][rows]
 
 
 def groups(res: dict, metric: str = "mse", k: int = 1):
@@ -54,7 +60,7 @@ def error_vs_context(res: dict, per_octave: int = 2, metric: str = "mse", k: int
     0.5 so that log axes keep it."""
     curves = []
     for (model, train_set, dataset), rows in groups(res, metric, k):
-        t, v, env = res["t"][rows], res["value"][rows], res["env_id"][rows]
+        t, v, env = res["t"][rows], res["value"][rows], env_of(res, rows)
         edges = log_bins(int(t.max()), per_octave)
         if t.min() == 0:
             edges = np.concatenate([[0], edges])
@@ -81,7 +87,7 @@ def error_in_range(res: dict, t_lo: int, t_hi: int, metric: str = "mse", k: int 
         t = res["t"][rows]
         sel = rows[(t >= t_lo) & (t <= t_hi)]
         if len(sel):
-            out[key] = env_mean_ci(res["env_id"][sel], res["value"][sel])
+            out[key] = env_mean_ci(env_of(res, sel), res["value"][sel])
     return out
 
 

@@ -58,19 +58,22 @@ class ResultsWriter:
         value = np.asarray(value, dtype=np.float64)
         n = len(value)
         col = lambda v, dt: np.broadcast_to(np.asarray(v, dtype=dt), (n,))  # noqa: E731
-        self.parts.append({"env_id": self._intern("env_id", col(env_id, str)),
-                           "seen": col(seen, bool), "trajectory": col(trajectory, np.int64),
-                           "t": col(t, np.int64), "k": col(k, np.int32),
-                           "metric": self._intern("metric", col(metric, str)), "value": value})
+        self.parts.append({"env_id": self._intern("env_id", env_id, n), "seen": col(seen, bool),
+                           "trajectory": col(trajectory, np.int64), "t": col(t, np.int64),
+                           "k": col(k, np.int32), "metric": self._intern("metric", metric, n),
+                           "value": value})
         self.n_buffered += n
         if self.n_buffered >= self.flush_rows:
             self._flush()
 
-    def _intern(self, column: str, values: np.ndarray) -> np.ndarray:
-        """Strings [n] -> int32 codes into this file's dictionary of ``column``."""
-        uniq, inv = np.unique(values, return_inverse=True)
+    def _intern(self, column: str, values, n: int) -> np.ndarray:
+        """Values (a scalar or [n]; ids or names) -> int32 codes [n] into this file's
+        dictionary of ``column`` (the names are str(value))."""
         names = self.names[column]
-        codes = np.array([names.setdefault(u, len(names)) for u in uniq.tolist()], np.int32)
+        if np.ndim(values) == 0:
+            return np.full(n, names.setdefault(str(values), len(names)), np.int32)
+        uniq, inv = np.unique(np.asarray(values), return_inverse=True)
+        codes = np.array([names.setdefault(str(u), len(names)) for u in uniq.tolist()], np.int32)
         return codes[inv.ravel()] if len(uniq) else np.zeros(0, np.int32)
 
     def _flush(self) -> None:
@@ -143,16 +146,15 @@ def _read_csv(path: Path) -> dict:
 
 def _codes(col: pa.ChunkedArray) -> tuple[np.ndarray, list[str]]:
     """A dictionary column's (codes [n] into one list of names, the names)."""
-    names: dict[str, int] = {}
-    parts = []
-    for chunk in col.chunks:
-        if not pa.types.is_dictionary(chunk.type):
-            chunk = chunk.dictionary_encode()
-        local = np.array([names.setdefault(s, len(names))
-                          for s in chunk.dictionary.to_pylist()], dtype=np.int64)
-        parts.append(local[chunk.indices.to_numpy(zero_copy_only=False)]
-                     if len(local) else np.zeros(len(chunk), np.int64))
-    return (np.concatenate(parts) if parts else np.zeros(0, np.int64)), list(names)
+    if not pa.types.is_dictionary(col.type):
+        col = col.dictionary_encode()
+    col = col.unify_dictionaries()
+    if not col.num_chunks:
+        return np.zeros(0, np.int64), []
+    names = col.chunk(0).dictionary.to_pylist()
+    if len(names) == 1:  # the usual run, dataset, train set columns: constant
+        return np.zeros(len(col), np.int64), names
+    return pa.concat_arrays([c.indices for c in col.chunks]).to_numpy(), names
 
 
 def _read_parquet(path: Path) -> dict:
@@ -175,7 +177,8 @@ def _read_parquet(path: Path) -> dict:
 
 def read_results(paths) -> dict[str, np.ndarray]:
     """Columns of one or more results files (Parquet or gzip CSV), concatenated: strings as
-    object arrays (env ids too), plus ``group``, an int per row naming its (model, train_set, dataset).
+    object arrays (env ids too), plus ``group``, an int per row naming its (model, train_set,
+    dataset), and ``env_code``, the env id as an int (for fast grouping).
     Where one run appears with several checkpoint steps or eval seeds, its ``model`` becomes
     ``run@<step>`` (and ``/seed<seed>``), so that they stay apart in every table and curve."""
     files = [(_read_parquet if Path(p).name.endswith(".parquet") else _read_csv)(Path(p))
@@ -184,11 +187,14 @@ def read_results(paths) -> dict[str, np.ndarray]:
     group = []
     for f in files:
         n_str = [len(f[c + "_names"]) or 1 for c in STRINGS[:3]]
-        step, seed = f["step"].astype(np.int64), f["seed"].astype(np.int64)
+        step, seed = np.asarray(f["step"], np.int64), np.asarray(f["seed"], np.int64)
         combo = (f["model"] * n_str[1] + f["train_set"]) * n_str[2] + f["dataset"]
         if len(step) and (step.min() != step.max() or seed.min() != seed.max()):
             combo = np.unique(np.stack([combo, step, seed], 1), axis=0, return_inverse=True)[1]
-        uniq, first, inv = np.unique(combo, return_index=True, return_inverse=True)
+        if len(combo) and combo.min() == combo.max():  # one group: skip the sort
+            first, inv = np.zeros(1, np.int64), np.zeros(len(combo), np.int64)
+        else:
+            _, first, inv = np.unique(combo, return_index=True, return_inverse=True)
         ids = np.array([keys.setdefault(
             (f["model_names"][f["model"][i]], f["train_set_names"][f["train_set"][i]],
              f["dataset_names"][f["dataset"][i]], int(step[i]), int(seed[i])), len(keys))
@@ -210,12 +216,18 @@ def read_results(paths) -> dict[str, np.ndarray]:
     for c in ("metric", "env_id"):
         out[c] = _cat([np.array(f[c + "_names"], dtype=object).reshape(-1)[f[c]]
                        for f in files], object)
+    env_ids: dict[str, int] = {}  # env ids as ints, the same over all files: fast grouping
+    out["env_code"] = _cat([np.array([env_ids.setdefault(e, len(env_ids))
+                                      for e in f["env_id_names"]], np.int64)[f["env_id"]]
+                            for f in files], np.int64)
     for c in ("step", "seed", "seen", "trajectory", "t", "k", "value"):
         out[c] = _cat([f[c] for f in files], np.int64)
     return out
 
 
 def _cat(parts: list, empty_dtype) -> np.ndarray:
+    if len(parts) == 1:
+        return parts[0]
     return np.concatenate(parts) if parts else np.zeros(0, empty_dtype)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from l2world.eval.aggregate import groups, select
+from l2world.eval.aggregate import env_of, groups, select
 from l2world.eval.stats import env_mean_ci
 
 SPLITS = ((True, "seen"), (False, "unseen"))
@@ -47,7 +47,7 @@ def cells(res: dict, metric: str, contexts, horizons) -> dict:
     out = {}
     for key, parts in rows_of.items():
         r = np.concatenate(parts)
-        out[key] = env_mean_ci(res["env_id"][r], res["value"][r])
+        out[key] = env_mean_ci(env_of(res, r), res["value"][r])
     return out
 
 
