@@ -34,6 +34,7 @@ table { border-collapse: collapse; margin: 1em 0; font-size: 13px; }
 th, td { border: 1px solid #ccc; padding: 3px 8px; text-align: left; }
 th { background: #f3f3f3; } tr:nth-child(even) td { background: #fafafa; }
 img { max-width: 100%; } img.strip { image-rendering: pixelated; }
+img[alt^="k = "] { width: 49.5%; }
 pre { background: #f6f8fa; padding: .7em; overflow-x: auto; font-size: 12px; }
 code { background: #f3f3f3; padding: 0 .2em; } pre code { background: none; padding: 0; }
 details { margin: .5em 0 1em; } summary { cursor: pointer; }

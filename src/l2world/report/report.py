@@ -227,6 +227,7 @@ def k_step_figures(res: dict, out: Path, metric: str) -> list[str]:
           "(docs/metrics.md); mean ± 95% CI over environments. The copy-last reference copies "
           "o_T.", ""]
     present = set(res["metric"].tolist())
+    figures = []
     for k in ks:
         refs = {label: (error_vs_context(res, metric=m, k=k), style)
                 for m, (label, style) in REFERENCES.get(metric, {}).items()
@@ -235,8 +236,8 @@ def k_step_figures(res: dict, out: Path, metric: str) -> list[str]:
         plot_error_vs_context(error_vs_context(res, metric=metric, k=k), out / name, metric,
                               refs, title=f"{k}-step prediction ({metric}) vs context "
                               "(mean, 95% CI over envs)", ylabel=K_METRICS.get(metric))
-        md += [f"![k = {k}]({name})", ""]
-    return md
+        figures.append(f"![k = {k}]({name})")
+    return md + [" ".join(figures), ""]  # one paragraph: side by side where there is room
 
 
 def report(results, out: str | Path, metric: str | None = None) -> Path:
