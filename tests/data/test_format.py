@@ -61,10 +61,14 @@ def test_opening_20k_shards_maps_nothing_until_read(many):
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs /proc (Linux)")
 def test_open_maps_stay_bounded(many):
+    import gc
+    gc.collect()  # datasets of earlier tests on the same files may still hold maps
+    before = _maps(many)
     ds = ShardedDataset(many, max_open_shards=8)
     for i in range(0, 400, 7):
         assert ds.window(i)["x"][0] == i
-    assert _maps(many) <= 8
+    gc.collect()
+    assert _maps(many) - before <= 8
 
 
 def test_column_copies_so_no_maps_stay_open(tmp_path):

@@ -111,7 +111,9 @@ class BatchLoader:
         self._ready: dict[int, dict] = {}
         args = (str(self.ds.root), self.keys, self.batch_size, self.seq_len, self.traj_len,
                 self.seed, os.getpid())
-        with _environ(ONE_THREAD):  # a spawned child reads its thread counts at start
+        # a spawned child reads its thread counts at start, and inherits an ignored SIGINT
+        # through exec, so a Ctrl-C that lands while it is still importing cannot kill it
+        with _environ(ONE_THREAD), _sigint_ignored():
             for _ in range(self.workers):
                 p = ctx.Process(target=_worker, args=(args, self._tasks, self._results),
                                 daemon=True)
@@ -173,6 +175,19 @@ class BatchLoader:
             self.close()
         except Exception:  # interpreter shutdown: nothing left to clean up with
             pass
+
+
+@contextmanager
+def _sigint_ignored():
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: children keep the default
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 @contextmanager
