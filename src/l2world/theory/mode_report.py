@@ -122,9 +122,10 @@ def plot_vs_envs(summary: dict, path: Path) -> Path | None:
             ci = [next(d["diagnosis"][sp]["lambda_ci"] for d in models if d["n_envs"] == e)
                   for e in E]
         ci = np.clip(np.array(ci), 0, 1)
-        n = min(len(r["lambda_seeds"]) for r in rows)
+        n = sorted({len(r["lambda_seeds"]) for r in rows})
+        n = f"{n[0]}" if len(n) == 1 else f"{n[0]}-{n[-1]}"
         axes[0].errorbar(E * dx, lam, yerr=[lam - ci[:, 0], ci[:, 1] - lam], color=c,
-                         marker="o", capsize=3, label=f"{sp} (mean of {n} seed(s))")
+                         marker="o", capsize=3, label=f"{sp} (mean of {n} seeds)")
     axes[0].set(xscale="log", ylim=(-0.05, 1.05), xlabel="|E| (training envs)",
                 ylabel="lambda (0 = ER, 1 = EL)", title="mode of the trained model")
     axes[0].legend(fontsize=8)
