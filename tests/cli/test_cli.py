@@ -58,7 +58,8 @@ def test_pipeline_commands(world, capsys):
                if line.startswith("results: ")]
     assert len(results) == 1 and Path(results[0]).is_file()
     assert main(["report", str(world / "res"), "--out", str(world / "rep")]) == 0
-    assert capsys.readouterr().out.strip() == f"report: {world / 'rep' / 'report.md'}"
+    assert capsys.readouterr().out.strip() == (f"report: {world / 'rep' / 'report.md'} and "
+                                               f"{world / 'rep' / 'report.html'}")
     md = (world / "rep" / "report.md").read_text()
     assert f"`{results[0]}`" in md
     res = read_results([results[0]])
@@ -76,6 +77,8 @@ def readme_commands():
     block = text.split("## The command line", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
     out = []
     for line in block.splitlines():
+        if not line.startswith("l2world "):  # e.g. torchrun's own options
+            continue
         words = line.split("#", 1)[0].split()[1:]
         if not words:
             continue
