@@ -26,7 +26,8 @@ from l2world.data.format import DatasetError, ShardedDataset, read_json, write_j
 from l2world.data.spec import spec_of
 from l2world.models.vae import VAE, frames_to_input, n_params, psnr, vae_loss
 from l2world.train.run import RunError, manifest_digest, resolve_device, save_atomic
-from l2world.train.trainer import _StopFlag, lr_at, truncate_log  # lr_at reads lr, lr_final, warmup_steps
+# lr_at reads only lr, lr_final and warmup_steps, which VAETrainConfig has too
+from l2world.train.trainer import _StopFlag, lr_at, truncate_log
 from l2world.train.vae_config import RUNTIME_KEYS, VAETrainConfig
 
 
@@ -195,7 +196,8 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
         save_atomic({"model": vae.state_dict(), "optimizer": opt.state_dict(), "step": step,
                      "total_steps": total, "rng": rng.bit_generator.state,
                      "torch_rng": torch.get_rng_state(),
-                     "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+                     "cuda_rng": (torch.cuda.get_rng_state(device) if device.type == "cuda"
+                                  else None),
                      "vae_config": cfg.model_config().to_dict(), "train_config": to_dict(cfg)},
                     ckpt_path)
 

@@ -21,7 +21,8 @@ def add_parser(subparsers) -> None:
     from l2world.train.vae_config import PRESETS
     t = subparsers.add_parser("train-vae", help="stage 1: train the ResNet VAE on a frame set")
     t.add_argument("--dataset", required=True, metavar="DIR", help="an image (maze) frame set")
-    t.add_argument("--out", required=True, metavar="RUN", help="run directory (resumes if it exists)")
+    t.add_argument("--out", required=True, metavar="RUN",
+                   help="run directory (resumes if it exists)")
     t.add_argument("--preset", nargs="+", default=["cpu32"],
                    help=f"stacked presets, later win: {', '.join(PRESETS)}")
     t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
@@ -33,7 +34,8 @@ def add_parser(subparsers) -> None:
     e = subparsers.add_parser("encode", help="a frame set through a trained VAE: a latent store")
     e.add_argument("--vae", required=True, metavar="RUN", help="train-vae run dir or checkpoint")
     e.add_argument("--dataset", required=True, metavar="DIR", help="the frame set to encode")
-    e.add_argument("--out", required=True, metavar="DIR", help="latent store (resumes if it exists)")
+    e.add_argument("--out", required=True, metavar="DIR",
+                   help="latent store (resumes if it exists)")
     e.add_argument("--batch-size", type=int, default=256, help="frames per encoder call")
     e.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     e.add_argument("--threads", type=int, default=0,
