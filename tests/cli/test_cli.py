@@ -63,7 +63,7 @@ def test_pipeline_commands(world, capsys):
     md = (world / "rep" / "report.md").read_text()
     assert f"`{results[0]}`" in md
     res = read_results([results[0]])
-    first = (res["metric"] == "mse") & (res["t"] == 1)
+    first = (res["metric"] == "mse") & (res["t"] == 1) & (res["k"] == 1)  # one-step rows
     envs = np.unique(res["env_id"][first])
     want = np.mean([res["value"][first & (res["env_id"] == e)].mean() for e in envs])
     assert len(envs) == 4
