@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
 from pathlib import Path
 
 import torch
@@ -25,6 +26,29 @@ from l2world.train.config import RUNTIME_KEYS, RunConfig, run_config_from_dict
 
 class RunError(L2WorldError):
     """A run directory that cannot be (re)used as asked, or a checkpoint that does not fit."""
+
+
+class StopFlag:
+    """SIGINT/SIGTERM ask the loop to checkpoint and stop at the end of the current step."""
+
+    def __init__(self):
+        self.set = False
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, *_):
+        self.set = True
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 def resolve_device(name: str) -> torch.device:

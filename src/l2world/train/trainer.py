@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import time
 from pathlib import Path
 from typing import Callable
@@ -24,7 +23,7 @@ from l2world.models.sequence import detach_state
 from l2world.train import distributed as dist
 from l2world.train.config import OptimConfig, RunConfig
 from l2world.train.data import BatchLoader, to_tensors
-from l2world.train.run import (RunError, build_model, init_from, load_checkpoint,
+from l2world.train.run import (RunError, StopFlag, build_model, init_from, load_checkpoint,
                                prepare_run, resolve_device, save_atomic)
 
 
@@ -39,29 +38,6 @@ def total_steps(cfg: OptimConfig, n_traj: int) -> int:
     if cfg.max_steps > 0:
         return cfg.max_steps
     return max(1, int(math.ceil(cfg.epochs * n_traj / cfg.batch_size)))
-
-
-class _StopFlag:
-    """SIGINT/SIGTERM ask the loop to checkpoint and stop at the end of the current step."""
-
-    def __init__(self):
-        self.set = False
-        self._old = {}
-
-    def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread
-                pass
-        return self
-
-    def _handle(self, *_):
-        self.set = True
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
 
 
 def truncate_log(path: Path, step: int) -> None:
@@ -166,7 +142,7 @@ def train(cfg: RunConfig, dataset: str | Path, out: str | Path, progress: bool =
                disable=not (progress and ctx.is_main), dynamic_ncols=True)
     acc = {"tokens": 0, "data_s": 0.0, "step_s": 0.0, "n": 0}
     t_last = time.perf_counter()
-    with _StopFlag() as stop, loader, open(log_path, "a") if ctx.is_main else _Null() as log, bar:
+    with StopFlag() as stop, loader, open(log_path, "a") if ctx.is_main else _Null() as log, bar:
         while step < total and not stop.set:
             t0 = time.perf_counter()
             batch, wait = loader.get(step)

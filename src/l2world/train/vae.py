@@ -27,7 +27,8 @@ from l2world.data.spec import spec_of
 from l2world.models.vae import VAE, frames_to_input, n_params, psnr, vae_loss
 from l2world.train.run import RunError, manifest_digest, resolve_device, save_atomic
 # lr_at reads only lr, lr_final and warmup_steps, which VAETrainConfig has too
-from l2world.train.trainer import _StopFlag, lr_at, truncate_log
+from l2world.train.run import StopFlag
+from l2world.train.trainer import lr_at, truncate_log
 from l2world.train.vae_config import RUNTIME_KEYS, VAETrainConfig
 
 
@@ -210,7 +211,7 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
     bar = tqdm(total=total, initial=step, desc=f"train-vae {out.name}", disable=not progress,
                dynamic_ncols=True, unit="step")
     t_start, data_s, step_s = time.perf_counter(), 0.0, 0.0
-    with _StopFlag() as stop, open(mpath, "a") as log, bar:
+    with StopFlag() as stop, open(mpath, "a") as log, bar:
         if step == 0:
             row = {"step": 0}
             evaluate(row)
