@@ -23,12 +23,21 @@ def setup(tmp_path_factory):
     return root, run, seen, unseen
 
 
-@pytest.mark.slow
-def test_rows_cover_every_valid_position_and_mark_seen(setup):
+@pytest.fixture(scope="module")
+def evaluated(setup):
+    """The results directory of ``setup``'s run on both evaluation sets (every test that reads
+    results uses this, so none depends on another test having run first)."""
     root, run, seen, unseen = setup
     res_dir = root / "results"
     for ds in (seen, unseen):
         evaluate(run, ds, res_dir, batch_size=64, progress=False)
+    return res_dir
+
+
+@pytest.mark.slow
+def test_rows_cover_every_valid_position_and_mark_seen(setup, evaluated):
+    root, run, seen, unseen = setup
+    res_dir = evaluated
     res = read_results(sorted(res_dir.glob("*.parquet")))
     for ds_path, flag in ((seen, 1), (unseen, 0)):
         ds = ShardedDataset(ds_path)
@@ -98,13 +107,38 @@ def test_aggregation_bins_and_ci():
     assert c["n_envs"][0] == 2
 
 
-def test_report_from_results_only(setup):
+def test_report_from_results_only(setup, evaluated):
     root, *_ = setup
     out = report([root / "results"], root / "report")
     text = out.read_text()
-    assert "eval-scope2" in text and "| dataset |" in text
     for png in ("error_vs_context.png", "bme.png"):
         assert (root / "report" / png).stat().st_size > 10_000
+    # every cell of the T-bin table is the mean over envs of each env's mean one-step error
+    from l2world.eval.results import result_files
+    res = read_results(result_files([root / "results"]))
+    lines = text.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("| dataset | training set"))
+    cols = [c.strip() for c in lines[head].strip("|").split("|")]
+    body = []
+    for line in lines[head + 2:]:
+        if not line.startswith("| "):
+            break  # the first table ends here
+        body.append(line)
+    rows = [dict(zip(cols, (c.strip() for c in line.strip("|").split("|")))) for line in body]
+    assert {r["dataset"] for r in rows} == {"eval-seen-4envs", "eval-scope2"}
+    bins = {"T=1": (1, 1), "T=2-10": (2, 10), "T=11-100": (11, 100), "T>=101": (101, 10**9)}
+    checked = 0
+    for r in rows:
+        for col, (lo, hi) in bins.items():
+            if not r.get(col):
+                continue
+            sel = ((res["dataset"] == r["dataset"]) & (res["metric"] == "mse") & (res["k"] == 1)
+                   & (res["t"] >= lo) & (res["t"] <= hi))
+            envs = np.unique(res["env_id"][sel])
+            want = np.mean([res["value"][sel & (res["env_id"] == e)].mean() for e in envs])
+            assert float(r[col].split(" ± ")[0]) == pytest.approx(want, rel=5e-3), (r, col)
+            checked += 1
+    assert checked == 8
 
 
 def test_bme_screening_finds_the_exhaustive_minimum():
