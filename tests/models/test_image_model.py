@@ -114,7 +114,7 @@ def test_frames_path_encodes_with_the_frozen_vae_and_reports_psnr():
     pred, st = m.step({"frames": frames[:, 0], "action": a[:, 0]}, None)
     err = m.errors(pred, {"frames": frames[:, 0], "action": a[:, 0]},
                    {"frames": frames[:, 1], "action": a[:, 1]})
-    assert set(err) == {"latent_mse", "psnr", "pixel_mse", "psnr_copy_last", "psnr_vae"}
+    assert set(err) == {"latent_mse", "psnr", "pixel_mse", "ssim", "psnr_copy_last", "psnr_vae"}
     ref = 10 * torch.log10(1 / err["pixel_mse"])
     torch.testing.assert_close(err["psnr"], ref)
     spec = DataSpec("image", "frames", (32, 32, 3), "uint8", 5)
