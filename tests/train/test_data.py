@@ -129,6 +129,8 @@ def test_ctrl_c_shuts_workers_down(tmp_path):
     root = _set(tmp_path / "d")
     script = textwrap.dedent(f"""
         import os, signal, sys
+        # as in a terminal, whatever disposition the test runner passed down through exec
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         from l2world.data.format import ShardedDataset
         from l2world.train.data import BatchLoader
         ds = ShardedDataset({str(root)!r})
