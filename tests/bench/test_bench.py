@@ -74,6 +74,7 @@ def test_bench_model_train_rows_ratios_and_medians(tiny_model_bench):
                                            / speed[q["T"], den, q["threads"]])
 
 
+@pytest.mark.slow
 def test_bench_model_skips_variants_projected_past_the_budget_with_a_reason():
     cfg = ModelBenchConfig(**{**TINY, "max_seconds": 1e-9})
     rows, ratios = bench_train(cfg)
@@ -146,6 +147,7 @@ def test_bench_generate_counts_steps():
     assert r["steps_per_s"] == pytest.approx(r["steps"] / r["seconds"], rel=0.2, abs=1)
 
 
+@pytest.mark.slow
 def test_bench_maze_generate_counts_frames():
     from l2world.bench.run import bench_maze_generate
     r = bench_maze_generate("cpu-few-s", scale=0.01, workers=1)

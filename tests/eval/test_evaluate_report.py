@@ -183,6 +183,7 @@ def test_report_on_another_metric_with_t0(tmp_path):
         report([f], tmp_path / "rep2", metric="mse")
 
 
+@pytest.mark.slow
 def test_checkpoints_and_seeds_of_one_run_are_kept_apart(setup, tmp_path):
     """An early and the final checkpoint (and another eval seed) get their own results files
     and their own rows in the report; the eval config is saved beside each."""

@@ -117,6 +117,7 @@ def test_extreme_gates_match_naive():
                      outputs_and_grads(gsa_naive, q, k, v, s, g, h0))
 
 
+@pytest.mark.slow
 def test_finite_over_100k_steps():
     """fp32, half the slots forgetting almost everything each step (g = -80) and half almost
     nothing (g = -1e-7): forward and backward of the chunk form stay finite over 1e5 tokens."""

@@ -232,6 +232,7 @@ def test_bad_input(tmp_path):
     assert "\n" not in str(e.value)
 
 
+@pytest.mark.slow
 def test_few_env_model_recognises_and_many_env_model_learns_in_context(tmp_path):
     """1-layer models on a 3-state Markov-chain family. Trained on 2 envs, the model's unseen
     curve tracks ER-bayes, not EL-bayes (measured RMS distance 0.012 against 0.200). Trained on
@@ -289,6 +290,7 @@ def test_terminated_single_process_run_exits_130(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "runs/gsa-E2/config.json").exists()
 
 
+@pytest.mark.slow
 def test_seeds_train_each_env_count_and_aggregate_over_seeds(tmp_path):
     """--seeds 2: seed 0 is the single-seed model (same bytes as a seeds=1 run), seed 1 a
     different one on the same family; the seed interval is the t-interval of the seeds'

@@ -152,6 +152,7 @@ def _parse(argv):
     return p.parse_args(argv)
 
 
+@pytest.mark.slow
 def test_cli_smoke(tmp_path, capsys):
     out = tmp_path / "theory"
     a = _parse(["theory", "bounds", "--preset", "tiny", "--out", str(out), "--sweep",

@@ -28,6 +28,7 @@ def open_grid(n, walls=()):
     return grid
 
 
+@pytest.mark.slow
 def test_oracle_reaches_targets_in_sampled_mazes():
     reached = missed = collisions = total_steps = 0
     for seed in range(10):
