@@ -163,7 +163,9 @@ MAZE_PRESETS: dict[str, dict] = {
     "maze-paper": dict(d_model=1024, n_layers=18, n_heads=32, n_slots=64, batch_size=10,
                        epochs=10.0, lr=2e-4, lr_final=8.8e-5, warmup_steps=1000,
                        seq_len=0, segment_len=1000, chunk_size=64),
-    # This machine: ~20 minutes of training on 2 cores (measured in docs/results.md).
+    # This machine: 2.1 s/step at 1 thread on a loaded 2-core CPU (docs/benchmarks.md, bench
+    # stage2), so 1500 steps take ~50 min there; docs/results.md ran 220 of them and found no
+    # in-context learning at that budget (the sizing goal of issue 8 is not met yet).
     "maze-cpu": dict(d_model=128, n_layers=3, n_heads=4, n_slots=64, batch_size=8,
                      max_steps=1500, lr=1e-3, lr_final=1e-4, warmup_steps=100, seq_len=0,
                      segment_len=250, log_every=25, ckpt_every=250),
