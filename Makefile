@@ -1,6 +1,7 @@
 # Two entry points: `make demo` (the cart-pole ICL demo on the CPU) and `make test`.
 # Both create the environment in .venv if it is missing; torch and all dependencies are pinned
-# in constraints.txt (torch 2.13.0 CPU build).
+# in constraints.txt (torch 2.13.0 CPU build); the fla extra (fla-core, pure Python) lets the
+# tests check our layout against fla's reference GSA on the CPU.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -9,7 +10,7 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,fla]'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -11,5 +11,5 @@ def test_stage2_reads_the_trainers_log(tmp_path):
     assert out["model"] == "l2world-raw" and [r["loader_workers"] for r in out["runs"]] == [0, 1]
     for r in out["runs"]:
         assert 0 <= r["data_s"] <= r["step_s"]
-        assert r["data_fraction"] == pytest.approx(r["data_s"] / r["step_s"], abs=2e-3)
+        assert r["data_fraction"] == pytest.approx(r["data_s"] / r["step_s"], abs=1e-3)
     assert not list(tmp_path.glob("run*"))  # trained in a temporary directory

@@ -33,7 +33,7 @@ def bench_stage2(dataset: str, presets=("maze-cpu",), steps: int = 20, workers=(
             run = train(cfg, dataset, Path(tmp) / "run", progress=False)
             row = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
         out["runs"].append({"loader_workers": w, "frames_per_s": round(row["tokens_per_s"]),
-                            "step_s": round(row["step_s"], 4), "data_s": round(row["data_s"], 4),
+                            "step_s": round(row["step_s"], 6), "data_s": round(row["data_s"], 6),
                             "data_fraction": round(row["data_s"] / row["step_s"], 4)})
         out["batch_size"], out["seq_len"] = cfg.optim.batch_size, cfg.data.seq_len
     return out
