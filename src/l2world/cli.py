@@ -57,7 +57,8 @@ def _evaluate(a):
         path = evaluate(a.run, ds, a.out, batch_size=a.batch_size, checkpoint=a.checkpoint,
                         device=a.device, progress=not a.no_progress, restarts=a.restart,
                         threads=a.threads, contexts=a.contexts, horizons=a.horizons,
-                        seed=a.seed)
+                        seed=a.seed, restart_t_min=a.restart_from,
+                        restart_stride=a.restart_stride)
         print(f"results: {path}")
 
 
@@ -144,7 +145,12 @@ def parser() -> argparse.ArgumentParser:
                    help="torch threads (0: torch's default; 1 is faster on a busy machine)")
     e.add_argument("--restart", nargs="*", type=int, default=[], metavar="W",
                    help="horizon control: also predict with the state restarted W steps "
-                   "before each position t >= 101 (every 10th), metric <m>@w<W>")
+                   "before each position t >= --restart-from (every --restart-stride-th), "
+                   "metric <m>@w<W>")
+    e.add_argument("--restart-from", type=int, default=101, metavar="T",
+                   help="first position t of the restart control (default 101)")
+    e.add_argument("--restart-stride", type=int, default=10, metavar="N",
+                   help="evaluate the restart control at every N-th position (default 10)")
     e.add_argument("--contexts", nargs="+", type=int, default=[1, 10, 100, 1000, 10000],
                    metavar="T", help="context lengths T at which the state is forked and rolled "
                    "out k steps (those shorter than the trajectories)")

@@ -113,9 +113,10 @@ def test_the_commands_rebuild_the_runs_and_evaluations_configs(image_runs):
         a = parser().parse_args(shlex.split(cmd)[1:])
         assert (Path(a.run), Path(a.out)) == (run, image_runs["results"])
         cfg = EvalConfig(contexts=a.contexts, horizons=a.horizons, restarts=a.restart,
+                         restart_t_min=a.restart_from, restart_stride=a.restart_stride,
                          batch_size=a.batch_size, seed=a.seed, **api)
         assert json.loads(json.dumps(asdict(cfg))) == info["config"]
-        assert api == {"restart_t_min": 2, "restart_stride": 5}  # no flags for these
+        assert api == {}  # every changed setting has its flag
 
 
 def test_the_train_command_of_a_raw_run_rebuilds_its_config(tmp_path):

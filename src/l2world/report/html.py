@@ -106,6 +106,7 @@ def train_command(meta: dict, run: Path) -> str:
 
 
 EVAL_FLAGS = {"contexts": "--contexts", "horizons": "--horizons", "restarts": "--restart",
+              "restart_t_min": "--restart-from", "restart_stride": "--restart-stride",
               "seed": "--seed", "batch_size": "--batch-size"}
 
 
