@@ -39,6 +39,7 @@ def test_train_writes_run_and_loss_falls(data, tmp_path):
     meta = json.loads((run / "config.json").read_text())
     assert meta["run"]["optim"]["max_steps"] == 40 and meta["dataset"]["name"] == "4-envs"
     assert meta["run"]["model_name"] == "l2world-raw" and meta["spec"]["obs_kind"] == "raw"
+    assert meta["dataset"]["seed"] == 0 and meta["run"]["optim"]["seed"] == 0  # every seed kept
     assert len(json.loads((run / "train_envs.json").read_text())["ids"]) == 4
     assert list((run / "tb").iterdir())
 

@@ -107,7 +107,9 @@ def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict
     meta = {"l2world_version": __version__, "run": cfg.to_dict(),
             "spec": spec_of(manifest).to_dict(),
             "dataset": {"path": str(Path(ds_dir).resolve()), "name": manifest["name"],
-                        "kind": manifest["kind"], "manifest_sha256": manifest_digest(ds_dir)}}
+                        "kind": manifest["kind"], "manifest_sha256": manifest_digest(ds_dir),
+                        # the data seed, next to the run's own optim.seed (init, batches)
+                        "seed": manifest.get("config", {}).get("seed")}}
     cpath = out / "config.json"
     if cpath.exists():
         old = read_json(cpath)
