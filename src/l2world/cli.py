@@ -10,6 +10,10 @@ from l2world import __version__
 
 
 def _generate(a):
+    if a.kind == "maze" and a.view == "topdown":
+        from l2world.data.maze_topdown import generate_topdown_from_args
+        print(f"dataset ready: {generate_topdown_from_args(a)}")
+        return
     if a.kind == "maze":
         from l2world.data.maze import generate_maze_from_args
         print(f"dataset ready: {generate_maze_from_args(a)}")
@@ -115,6 +119,9 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--maze-size", type=int, help="maze, custom set: grid side N (odd, default 15)")
     g.add_argument("--eval-seen-of", metavar="NAME", help="maze: the seen-env eval set of NAME")
     g.add_argument("--eval-unseen-of", metavar="NAME", help="maze: the unseen eval set of NAME")
+    g.add_argument("--view", choices=["first-person", "topdown"], default="first-person",
+                   help="maze: the paper's 3D frames, or the egocentric top-down window with "
+                   "3 discrete actions (the CPU rung, docs/results.md)")
     g.set_defaults(func=_generate)
 
     t = sub.add_parser("train", help="train a world model on a dataset")

@@ -1,0 +1,171 @@
+"""Maze sets in the egocentric top-down view (`l2world generate maze --view topdown`).
+
+The CPU rung of the maze experiments (`envs.maze.topdown`): the same set names, the same
+environments (tasks) and the same seen/unseen checks as the first-person sets of `data.maze`;
+only the view, the dynamics (grid cells, 4 headings, 3 actions) and the oracle differ.
+Behaviour: per trajectory a noise level eps ~ U[0.05, 0.95]; each step the noise-free grid
+oracle's action toward the current object of a random tour is replaced by a uniform action with
+probability eps; a finished tour is followed at once by a fresh one from where the agent stands.
+Trajectory `i` belongs to env `i % n_envs` and draws all its randomness from its own generator,
+so shards and workers never change the bytes. Arrays per trajectory: frames [T, R, R, 3] uint8,
+action [T] uint8, reward [T] float32 (1 when the step reaches the current object), pose [T, 3]
+int16 (row, col, heading) of the frame, target [T] int16, collided [T] bool.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from l2world import __version__
+from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
+                                 write_json_atomic)
+from l2world.data.maze import NOISE_RANGE, SHARD_FRAMES, maze_name_from_args, trajectory_rng
+from l2world.data.maze_sets import get_spec, make_task, overlap_with_training_sets
+from l2world.data.pool import write_shards
+from l2world.data.spec import maze_spec
+from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, free_cells
+from l2world.envs.maze.textures import make_textures
+from l2world.envs.maze.topdown import (N_ACTIONS, TopDownView, distance_field4, next_action,
+                                       step_cell)
+
+VIEW = "topdown"
+WINDOW = 8  # cells per side of the view
+TEXTURE_SIZE = 64  # the 3D renderer's texture size; cell_px must divide it
+
+
+def _tour(task: MazeTask, rng: np.random.Generator) -> list[tuple[int, int]]:
+    cells = [tuple(o[:2]) for o in task.objects] or free_cells(task.grid_array())[:1]
+    return [cells[k] for k in rng.permutation(len(cells))]
+
+
+class _Agent:
+    """The grid oracle of one trajectory: a random tour of the maze's objects, with noise."""
+
+    def __init__(self, task: MazeTask, rng: np.random.Generator):
+        self.task, self.rng, self.grid = task, rng, task.grid_array()
+        self.noise = float(rng.uniform(*NOISE_RANGE))
+        self.fields: dict[tuple[int, int], np.ndarray] = {}
+        objects = {tuple(o[:2]) for o in task.objects}
+        starts = [c for c in free_cells(self.grid) if c not in objects]
+        r, c = starts[int(rng.integers(len(starts)))]
+        self.pose = np.array([r, c, int(rng.integers(4))], dtype=np.int64)
+        self.tour = _tour(task, rng)
+
+    @property
+    def target(self) -> tuple[int, int]:
+        return self.tour[0]
+
+    def act(self) -> int:
+        t = self.target
+        if t not in self.fields:
+            self.fields[t] = distance_field4(self.grid, t)
+        a = next_action(self.fields[t], self.pose)
+        if self.rng.random() < self.noise:
+            a = int(self.rng.integers(N_ACTIONS))
+        return a
+
+    def arrived(self) -> bool:
+        """Pop the reached object off the tour (a fresh tour when it was the last)."""
+        if tuple(int(v) for v in self.pose[:2]) != self.target:
+            return False
+        self.tour.pop(0)
+        if not self.tour:
+            self.tour = _tour(self.task, self.rng)
+        return True
+
+
+def target_index(task: MazeTask, cell: tuple[int, int]) -> int:
+    return next((k for k, o in enumerate(task.objects) if tuple(o[:2]) == cell), -1)
+
+
+def rollout(task: MazeTask, rng: np.random.Generator, traj_len: int, cell_px: int,
+            textures: np.ndarray) -> dict[str, np.ndarray]:
+    """One trajectory of the noisy grid oracle in ``task`` (arrays in the module docstring)."""
+    agent = _Agent(task, rng)
+    view = TopDownView(task, textures, WINDOW, cell_px)
+    poses = np.empty((traj_len, 3), np.int64)
+    out = {"action": np.empty(traj_len, np.uint8), "reward": np.zeros(traj_len, np.float32),
+           "target": np.empty(traj_len, np.int16), "collided": np.empty(traj_len, bool)}
+    for t in range(traj_len):
+        poses[t] = agent.pose
+        out["target"][t] = target_index(task, agent.target)
+        a = agent.act()
+        new, hit = step_cell(agent.grid, agent.pose[None], np.array([a]))
+        agent.pose = new[0]
+        out["action"][t], out["collided"][t] = a, hit[0]
+        out["reward"][t] = float(agent.arrived())
+    out["frames"] = view.render(poses)
+    out["pose"] = poses.astype(np.int16)
+    out["noise"] = np.float32(agent.noise)
+    return out
+
+
+def generate_shard(name: str, seed: int, scale: float, resolution: int, start: int,
+                   stop: int) -> dict[str, np.ndarray]:
+    spec = get_spec(name)
+    _, traj_len = spec.sizes(scale)
+    textures = make_textures(n=MazeSamplerConfig().n_textures, size=TEXTURE_SIZE)
+    env_index = np.arange(start, stop) % spec.n_envs
+    trajs = [rollout(make_task(seed, spec.env_source, int(e), spec.maze_size),
+                     trajectory_rng(spec, seed, i), traj_len, resolution // WINDOW, textures)
+             for i, e in zip(range(start, stop), env_index)]
+    data = {k: np.stack([t[k] for t in trajs]) for k in trajs[0]}
+    data["env_index"] = env_index.astype(np.int32)
+    data["task_id"] = np.array([make_task(seed, spec.env_source, int(e), spec.maze_size).task_id
+                                for e in env_index], dtype="<U16")
+    return data
+
+
+def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
+                     workers: int = 1, resolution: int | None = None, progress: bool = True,
+                     shard_frames: int = SHARD_FRAMES) -> Path:
+    """Generate the named maze set in the top-down view into `out` (resumable, same bytes for
+    any `workers` or shard size). `resolution` = WINDOW x cell_px, 32 by default."""
+    spec = get_spec(name)
+    if not (scale > 0 and np.isfinite(scale)):
+        raise DatasetError(f"--scale must be a positive number, got {scale}")
+    if workers < 1:
+        raise DatasetError(f"--workers must be >= 1, got {workers}")
+    resolution = int(resolution or 32)
+    if resolution % WINDOW or TEXTURE_SIZE % (resolution // WINDOW) or resolution < WINDOW:
+        raise DatasetError(f"--resolution {resolution}: the top-down view needs {WINDOW} x "
+                           f"cell_px with cell_px dividing {TEXTURE_SIZE} (8, 16, 32, 64, ...)")
+    root = Path(out)
+    per_env, traj_len = spec.sizes(scale)
+    n_traj = per_env * spec.n_envs
+    info = {"spec": asdict(spec), "seed": seed, "scale": scale, "resolution": resolution,
+            "traj_len": traj_len, "n_envs": spec.n_envs, "traj_per_env": per_env,
+            "n_trajectories": n_traj, "n_frames": n_traj * traj_len, "view": VIEW,
+            "window": WINDOW, "maze_size": spec.maze_size, "noise_range": list(NOISE_RANGE)}
+    shard_traj = max(1, shard_frames // traj_len)
+    request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
+               "view": VIEW, "seed": seed, "scale": scale, "resolution": resolution,
+               "shard_traj": shard_traj, "env_set": spec.env_source, "maze_size": spec.maze_size}
+    if begin_dataset(root, request):
+        return root
+    tasks = [make_task(seed, spec.env_source, e, spec.maze_size) for e in range(spec.n_envs)]
+    write_json_atomic(root / "tasks.json", {"env_set": spec.env_source, "tasks": [
+        {"index": e, **t.to_dict()} for e, t in enumerate(tasks)]})
+    overlap = overlap_with_training_sets(spec, seed, [t.task_id for t in tasks])
+    if spec.unseen and any(overlap.values()):
+        raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
+    shards, seconds = write_shards(root, generate_shard, (name, seed, scale, resolution), n_traj,
+                                   shard_traj, traj_len, workers, progress,
+                                   desc=f"generate {name} (top-down)", unit="frame")
+    write_json_atomic(root / "manifest.json", {
+        "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
+        "split": spec.split, "l2world_version": __version__, "config": info,
+        "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
+        "spec": maze_spec(resolution, n_actions=N_ACTIONS).to_dict(), "shards": shards,
+        "generation_seconds": round(seconds, 3), "workers": workers,
+    })
+    return root
+
+
+def generate_topdown_from_args(args) -> Path:
+    return generate_topdown(maze_name_from_args(args), args.out, scale=args.scale,
+                            seed=args.seed, workers=args.workers, resolution=args.resolution,
+                            progress=not args.no_progress)
