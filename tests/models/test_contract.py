@@ -14,7 +14,8 @@ from l2world.config import build
 from l2world.data.maze import generate_maze
 from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
-from l2world.models.base import ModelError, default_model_for, get_model, model_names
+from l2world.models.base import (DEFAULT_MODEL, ModelError, default_model_for, get_model,
+                                 model_names)
 from l2world.report.report import report
 from l2world.train.encode import encode_dataset
 from l2world.train.run import load_run
@@ -40,19 +41,26 @@ def _image(root):
     return {"train": latents, "eval": evalset, "presets": ("maze-tiny",), "metric": "psnr"}
 
 
-RECIPES = {"l2world-raw": _raw, "l2world-image": _image}
+# (model, data) pairs; the baselines run on both kinds of data (docs/baselines.md)
+RECIPES = {"l2world-raw": (_raw,), "l2world-image": (_image,), "dreamer": (_raw, _image),
+           "nwm": (_raw, _image)}
+CASES = [pytest.param(name, recipe, id=f"{name}-{recipe.__name__[1:]}",
+                      marks=[pytest.mark.slow] if name in ("dreamer", "nwm")
+                      and recipe is _image else [])
+         for name, recipes in sorted(RECIPES.items()) for recipe in recipes]
 
 
 def test_every_registered_model_has_a_recipe():
     assert set(model_names()) == set(RECIPES), "add a recipe for each new model"
 
 
-@pytest.mark.parametrize("name", sorted(RECIPES))
-def test_contract(name, tmp_path):
-    data = RECIPES[name](tmp_path)
+@pytest.mark.parametrize("name, recipe", CASES)
+def test_contract(name, recipe, tmp_path):
+    data = recipe(tmp_path)
     from l2world.data.format import ShardedDataset
     from l2world.data.spec import spec_of
-    assert default_model_for(spec_of(ShardedDataset(data["train"]).manifest)) == name
+    if name in DEFAULT_MODEL.values():  # the baselines are no data kind's default
+        assert default_model_for(spec_of(ShardedDataset(data["train"]).manifest)) == name
     cfg = tiny_config(name, data["presets"], max_steps=6, ckpt_every=3, log_every=1, threads=1)
     full = train(cfg, data["train"], tmp_path / "full", progress=False)
 

@@ -126,6 +126,8 @@ def register(name: str):
 def _load_builtin() -> None:
     import l2world.models.image  # noqa: F401  (registers l2world-image)
     import l2world.models.world_model  # noqa: F401  (registers l2world-raw)
+    import l2world.models.dreamer  # noqa: F401  (registers dreamer)
+    import l2world.models.nwm  # noqa: F401  (registers nwm)
 
 
 def model_names() -> list[str]:

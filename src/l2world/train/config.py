@@ -173,6 +173,27 @@ MAZE_PRESETS: dict[str, dict] = {
                       warmup_steps=1, lr=1e-3, log_every=2, ckpt_every=2),
 }
 
-PRESETS: dict[str, dict] = {**CARTPOLE_PRESETS, **MAZE_PRESETS}
+# The baselines' sizes at each preset (their keys are their own, so the L2World models skip
+# them): parameter counts within 1.5x of L2World's at the CPU presets (docs/baselines.md,
+# ``l2world bench model``); the data and optimizer keys are shared, so every model sees the same
+# training frames. Paper-scale presets keep the baselines' own defaults (DreamerV3 size50m,
+# NWM CDiT-XL).
+_BASELINE_TINY = dict(deter=32, hidden=16, stoch=4, classes=4, blocks=2, mlp_layers=1,
+                      dit_width=16, dit_depth=1, dit_heads=2, dit_tokens=1, sample_steps=2,
+                      ema_decay=0.5)
+BASELINE_SIZES: dict[str, dict] = {
+    "cpu": dict(deter=112, hidden=56, stoch=8, classes=8, blocks=4, mlp_layers=2,
+                dit_width=36, dit_depth=2, dit_heads=4, dit_tokens=1, sample_steps=10,
+                ema_decay=0.99),
+    "tiny": _BASELINE_TINY,
+    "cartpole": dict(dit_tokens=1),  # a cart-pole state is one token
+    "maze-cpu": dict(deter=256, hidden=128, stoch=16, classes=16, blocks=4, mlp_layers=2,
+                     dit_width=96, dit_depth=2, dit_heads=4, dit_tokens=8, sample_steps=10,
+                     ema_decay=0.995),
+    "maze-tiny": {**_BASELINE_TINY, "dit_tokens": 4},
+}
+PRESETS: dict[str, dict] = {name: {**p, **BASELINE_SIZES.get(name, {})}
+                            for name, p in {**CARTPOLE_PRESETS, **MAZE_PRESETS}.items()}
 # The paper-scale preset each model trains with when no --preset is given.
-DEFAULT_PRESET = {"l2world-raw": "cartpole", "l2world-image": "maze-paper"}
+DEFAULT_PRESET = {"l2world-raw": "cartpole", "l2world-image": "maze-paper",
+                  "dreamer": "cartpole", "nwm": "cartpole"}
