@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install -q -c constraints.txt -e '.[test,fla]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,fla,miniworld]'
 	touch $(STAMP)
 
 install: $(STAMP)
