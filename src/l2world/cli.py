@@ -10,6 +10,10 @@ from l2world import __version__
 
 
 def _generate(a):
+    if a.kind == "miniworld":
+        from l2world.data.miniworld import generate_miniworld_from_args
+        print(f"dataset ready: {generate_miniworld_from_args(a)}")
+        return
     if a.kind == "maze" and a.view == "topdown":
         from l2world.data.maze_topdown import generate_topdown_from_args
         print(f"dataset ready: {generate_topdown_from_args(a)}")
@@ -103,7 +107,7 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     g = sub.add_parser("generate", help="generate a dataset")
-    g.add_argument("kind", choices=["cartpole", "maze"], help="environment family")
+    g.add_argument("kind", choices=["cartpole", "maze", "miniworld"], help="environment family")
     g.add_argument("--dataset", metavar="NAME",
                    help=f"cartpole: {', '.join(SETS)}; maze: {', '.join(MAZE_SETS)}")
     g.add_argument("--out", required=True, metavar="DIR", help="output directory")

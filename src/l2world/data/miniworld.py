@@ -124,12 +124,14 @@ def _new_goal(env, graph: RoomGraph, rng: np.random.Generator) -> tuple[np.ndarr
     raise DatasetError(f"{u.spec.id}: found no free point for a goal")
 
 
-def rollout(task: MiniWorldTask, rng: np.random.Generator, traj_len: int,
-            resolution: int) -> dict[str, np.ndarray]:
-    """One trajectory of ``task`` with the noisy oracle; arrays [T, ...] (schema in the docs)."""
+def rollout(task: MiniWorldTask, rng: np.random.Generator, traj_len: int, resolution: int,
+            noise: float | None = None) -> dict[str, np.ndarray]:
+    """One trajectory of ``task`` with the noisy oracle; arrays [T, ...] (schema in the docs).
+    ``noise``: the eps of this trajectory instead of its draw from NOISE_RANGE (0: the oracle)."""
     env, obs = open_task(task, resolution)
     graph = RoomGraph(env)
-    noise = float(rng.uniform(*NOISE_RANGE))
+    drawn = float(rng.uniform(*NOISE_RANGE))  # drawn always: the later draws stay in place
+    noise = drawn if noise is None else float(noise)
     for _ in range(1000):
         p = graph.random_point(rng, margin=0.5)
         frame = place_agent(env, p[0], p[1], rng.uniform(-math.pi, math.pi))

@@ -35,4 +35,22 @@ def load_miniworld():
     except Exception as e:  # pyglet raises its own classes when EGL is absent
         raise MiniWorldUnavailable(f"miniworld: no headless OpenGL (EGL) context: "
                                    f"{type(e).__name__}: {e}") from None
+    _probe_context(pyglet)
     return miniworld
+
+
+_CONTEXT_OK = False
+
+
+def _probe_context(pyglet) -> None:
+    """Open and close a hidden 1x1 window once, as MiniWorld's envs do at construction, so that
+    a machine without EGL gets MiniWorldUnavailable here and not a pyglet traceback later."""
+    global _CONTEXT_OK
+    if _CONTEXT_OK:
+        return
+    try:
+        pyglet.window.Window(width=1, height=1, visible=False).close()
+    except Exception as e:
+        raise MiniWorldUnavailable(f"miniworld: no headless OpenGL (EGL) context: "
+                                   f"{type(e).__name__}: {e}") from None
+    _CONTEXT_OK = True

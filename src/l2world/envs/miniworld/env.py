@@ -107,7 +107,7 @@ def _make(env_id: str, kwargs: tuple, resolution: int):
     load_miniworld()
     return gym.make(env_id, obs_width=resolution, obs_height=resolution,
                     window_width=resolution, window_height=resolution, domain_rand=True,
-                    params=_nav_params(), **dict(kwargs))
+                    params=_nav_params(), disable_env_checker=True, **dict(kwargs))
 
 
 def open_task(task: MiniWorldTask, resolution: int):
@@ -130,11 +130,11 @@ def pose(env) -> np.ndarray:
 
 
 def place_agent(env, x: float, z: float, heading: float) -> np.ndarray | None:
-    """Put the agent at (x, z, heading) if it fits there (no wall or object overlap); returns
-    the new frame, or None (the agent is not moved) if it does not fit."""
+    """Put the agent at (x, z, heading) if it fits there (inside a room, no wall or object
+    overlap); returns the new frame, or None (the agent is not moved) if it does not fit."""
     u = env.unwrapped
     p = np.array([x, 0.0, z])
-    if u.intersect(u.agent, p, u.agent.radius):
+    if not any(r.point_inside(p) for r in u.rooms) or u.intersect(u.agent, p, u.agent.radius):
         return None
     u.agent.pos, u.agent.dir = p, float(heading)
     return u.render_obs()
