@@ -15,7 +15,8 @@ from l2world.cli import parser
 from l2world.config import ConfigError
 
 TINY = dict(d_model=16, n_heads=2, n_slots=4, n_layers=2, seq_lens=(17, 40),
-            tokens_per_batch=64, repeats=2, positions=(5, 50), decode_steps=2, memory=False)
+            tokens_per_batch=64, repeats=2, positions=(5, 50), decode_steps=2, memory=False,
+            world_models=())
 
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,8 @@ def add_bench_args(parser) -> None:
     add("--positions", type=ints, metavar="P,P", help="model: inference positions (100,10000)")
     add("--decode-steps", type=int, help="model: steps per inference sample (default 32)")
     add("--no-memory", action="store_true", help="model: skip the peak-RSS subprocesses")
+    add("--no-world-models", action="store_true",
+        help="model: skip L2World vs the dreamer / nwm baselines at the CPU presets")
     add("--dataset", metavar="DIR", help="stage2: the dataset to train on (e.g. a latent store)")
     add("--model", help="stage2: registered world model (default from the dataset)")
     add("--set", nargs="*", default=[], metavar="KEY=VALUE", help="stage2: config overrides")

@@ -10,6 +10,9 @@ GSA ``SequenceModel`` and a KV-cache transformer of the same width and depth; by
 recurrent state and of the KV cache; and, in a fresh process per (model, P), the peak RSS while
 decoding, after the prefill's memory was handed back and the peak counter reset.
 
+World models (``bench/world_models.py``): parameters, training frames/s and inference ms/step of
+L2World, ``dreamer`` and ``nwm`` at the CPU presets, side by side.
+
 Timings alternate variants, thread counts and positions within each repeat, so that load from
 other jobs on a shared machine spreads over all of them; the JSON keeps every sample and
 reports medians. A (variant, T) pair whose time per call, projected from the smaller T, exceeds
@@ -33,6 +36,7 @@ import torch
 
 from l2world.bench.args import SIZE_FLAGS, set_flags
 from l2world.bench.baselines import CausalAttention, KVTransformer, cache_bytes
+from l2world.bench.world_models import bench_world_models
 from l2world.config import ConfigError
 from l2world.models.gsa import GatedSlotAttention
 from l2world.models.ops.gsa.fla import fla_naive_kernel, gsa_fla
@@ -57,6 +61,8 @@ class ModelBenchConfig:
     positions: tuple[int, ...] = (100, 10000)  # inference context positions P
     decode_steps: int = 32  # steps per inference sample, from P on
     memory: bool = True  # peak RSS of decoding, one fresh process per (model, P)
+    # L2World next to the baselines at these presets (bench/world_models.py); () = off
+    world_models: tuple[str, ...] = ("cpu", "maze-cpu")
 
     def __post_init__(self):
         for key in ("d_model", "n_heads", "n_slots", "n_layers", "chunk_size",
@@ -283,11 +289,12 @@ def bench_model(cfg: ModelBenchConfig | None = None) -> dict:
     finally:
         torch.set_num_threads(previous)
     memory = bench_memory(cfg) if cfg.memory else []
+    world = bench_world_models(cfg.world_models, min(cfg.repeats, 3)) if cfg.world_models else []
     return {"settings": dataclasses.asdict(cfg), "dtype": "float32",
             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
             "fla": _fla_version(), "train": train, "train_ratios": ratios,
             "inference": infer, "inference_ratios": _position_ratios(infer, cfg),
-            "memory": memory}
+            "memory": memory, "world_models": world}
 
 
 def _position_ratios(rows: list[dict], cfg: ModelBenchConfig) -> list[dict]:
@@ -314,4 +321,6 @@ def bench_model_from_args(args) -> dict:
         "seq_lens", "tokens_per_batch", "threads", "max_seconds", "positions", "decode_steps")}})
     if getattr(args, "no_memory", False):
         fields["memory"] = False
+    if getattr(args, "no_world_models", False):
+        fields["world_models"] = ()
     return bench_model(ModelBenchConfig(**fields))
