@@ -224,6 +224,8 @@ def parser() -> argparse.ArgumentParser:
     add_verify_parser(sub)
     from l2world.envs.maze.show import add_show_parser
     add_show_parser(sub)
+    from l2world.train.transfer import add_parser as add_transfer_parser
+    add_transfer_parser(sub)
 
     for sp in (g, t, e, r, d):
         sp.add_argument("--no-progress", action="store_true", help="no progress bars")

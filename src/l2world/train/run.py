@@ -154,23 +154,50 @@ def load_checkpoint(path: Path, model: WorldModel) -> dict:
     return ckpt
 
 
+def _source_n_actions(ckpt: Path) -> int | None:
+    """n_actions of the run a checkpoint belongs to (RUN/ckpt.pt, RUN/snapshots/*.pt)."""
+    for cpath in (ckpt.parent / "config.json", ckpt.parent.parent / "config.json"):
+        if cpath.is_file():
+            return int(read_json(cpath)["spec"]["n_actions"])
+    return None
+
+
 def init_from(model: WorldModel, path: str | Path) -> dict:
     """Copy the weights of another run (dir or checkpoint file) into ``model`` where names and
     shapes match, except the frozen VAE (``vae.*``): the paper's transfer recipe (a new VAE,
-    the transition model initialised from the other domain). Returns {"loaded", "skipped"}."""
+    the transition model initialised from the other domain). A source with another number of
+    actions (mazes 17, MiniWorld 3) gets a new action encoder: the [n_actions, D] tables whose
+    first dimension is the two action counts are left at their fresh init, and said so; any
+    other shape mismatch is an error. Returns {"loaded", "skipped", "reinitialised"}."""
     p = Path(path)
     p = p / "ckpt.pt" if p.is_dir() else p
     if not p.is_file():
         raise RunError(f"optim.init_from: {p} is not a run directory or checkpoint file")
     theirs = torch.load(p, map_location="cpu", weights_only=False)["model"]
     ours = model.state_dict()
-    take = {k: v for k, v in theirs.items()
-            if not k.startswith("vae.") and k in ours and ours[k].shape == v.shape}
+    n_ours, n_theirs = model.spec.n_actions, _source_n_actions(p)
+    take, fresh, clash = {}, [], []
+    for k, v in theirs.items():
+        if k.startswith("vae.") or k not in ours:
+            continue
+        if ours[k].shape == v.shape:
+            take[k] = v
+        elif (v.ndim == 2 and ours[k].shape == (n_ours, v.shape[1])
+              and n_theirs not in (None, n_ours) and v.shape[0] == n_theirs):
+            fresh.append(k)
+        else:
+            clash.append(f"{k} {tuple(v.shape)} there, {tuple(ours[k].shape)} here")
+    if clash:
+        raise RunError(f"optim.init_from: {p} has tensors of other shapes ({'; '.join(clash)}); "
+                       "only the action encoder may differ (another number of actions)")
     if not take:
         raise RunError(f"optim.init_from: {p} shares no weights with this model")
     model.load_state_dict(take, strict=False)
-    return {"loaded": sorted(take), "skipped": sorted(set(ours) - set(take) - {
-        k for k in ours if k.startswith("vae.")})}
+    if fresh:
+        print(f"init_from: new action encoder ({', '.join(fresh)} reinitialised): {p} has "
+              f"{n_theirs} actions, this data {n_ours}")
+    return {"loaded": sorted(take), "reinitialised": sorted(fresh),
+            "skipped": sorted(set(ours) - set(take) - {k for k in ours if k.startswith("vae.")})}
 
 
 def load_run(run: str | Path, checkpoint: str | Path | None = None, device: str = "cpu"):

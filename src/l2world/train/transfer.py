@@ -1,0 +1,265 @@
+"""``l2world transfer``: the paper's transfer study, maze -> a new visual domain (MiniWorld here).
+
+paper: pre-train on mazes, fine-tune on ProcTHOR with a new VAE and the transition model
+initialised from the maze run; here: MiniWorld (docs/miniworld.md), because ai2thor downloads a
+Unity build at run time. Stages, each skipped when its artefact is complete, so that the same
+command resumes a killed study (``OUT/``):
+
+1. ``vae/``: train-vae on the new domain's frames, with the maze run's VAE architecture (so
+   that the latent size, and with it the transition model's input, matches);
+2. ``latents/``: the training set encoded; ``data/f<P>/``: its first P % of trajectories;
+3. ``runs/pretrained-f<P>/`` (``optim.init_from`` = the maze run: a new action encoder, since
+   MiniWorld has 3 actions and the mazes 17) and ``runs/scratch-f<P>/``, the same model config
+   as the maze run, the same step budget;
+4. ``results/``: ``l2world evaluate`` of every run on every eval set (unseen first);
+5. ``report/`` (``l2world report results/``) and ``transfer.md`` / ``transfer.json``: one-step
+   PSNR early (t <= 10) and late (second half) per run, mean and 95 % CI over trajectories.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from l2world.config import ConfigError, build
+from l2world.data.format import (FORMAT, ShardedDataset, begin_dataset, read_json,
+                                 write_json_atomic, write_shard)
+from l2world.data.spec import spec_of
+from l2world.errors import L2WorldError
+
+
+@dataclass(frozen=True)
+class TransferConfig:
+    fractions: tuple[float, ...] = (0.1, 0.3, 1.0)  # of the training set's trajectories
+    vae_preset: str = "cpu32"  # train-vae preset for the optimisation (architecture: maze run's)
+    vae_steps: int = 1500  # train-vae steps on the new domain
+    steps: int = 300  # optimizer steps of every world-model run, pre-trained and scratch alike
+    batch_size: int = 8
+    lr: float = 1e-3
+    lr_final: float = 1e-4
+    warmup_steps: int = 30
+    seed: int = 0  # optim.seed of every run (init of the scratch runs and the new encoder)
+    contexts: tuple[int, ...] = (1, 10, 100, 1000)  # evaluate: fork points T (k > 1)
+    horizons: tuple[int, ...] = (1, 2, 4, 8)  # evaluate: k
+    early_t: int = 10  # summary: "early" = one-step PSNR at t <= early_t
+    threads: int = 1  # torch threads (1: the fastest on this busy 2-core machine)
+
+    def __post_init__(self):
+        for key in ("fractions", "contexts", "horizons"):
+            object.__setattr__(self, key, tuple(getattr(self, key)))
+        if not self.fractions or not all(0 < f <= 1 for f in self.fractions):
+            raise ConfigError(f"transfer.fractions must lie in (0, 1], got {self.fractions}")
+        for key in ("vae_steps", "steps", "batch_size", "early_t"):
+            if getattr(self, key) < 1:
+                raise ConfigError(f"transfer.{key} must be >= 1, got {getattr(self, key)}")
+
+
+PRESETS: dict[str, dict] = {
+    # this project's 2-core CPU: ~1 hour with the data (docs/miniworld.md has the measurements)
+    "cpu": {},
+    # tests: minutes become seconds
+    "tiny": {"fractions": (0.5, 1.0), "vae_preset": "tiny", "vae_steps": 3, "steps": 2,
+             "batch_size": 2, "warmup_steps": 1, "contexts": (1, 4), "horizons": (1, 2),
+             "early_t": 2},
+}
+
+
+class TransferError(L2WorldError):
+    """A maze run or data set that the transfer study cannot use as given."""
+
+
+def _percent(f: float) -> str:
+    return f"f{round(100 * f):03d}"
+
+
+def _vae(cfg: TransferConfig, maze_meta: dict, train_set: Path, out: Path) -> Path:
+    from l2world.models.vae import read_checkpoint
+    from l2world.train.vae import train_vae
+    from l2world.train.vae_config import PRESETS as VAE_PRESETS
+    from l2world.train.vae_config import VAETrainConfig
+    vae = maze_meta["spec"].get("extra", {}).get("vae")
+    if not vae:
+        raise TransferError("--maze-run: not an image world model (its spec names no VAE)")
+    arch = dict(vae["config"])
+    res = spec_of(ShardedDataset(train_set).manifest).obs_shape[0]
+    if arch["resolution"] != res:
+        raise TransferError(f"--train holds {res}x{res} frames, the maze run's VAE encodes "
+                            f"{arch['resolution']}x{arch['resolution']}; generate the new "
+                            f"domain with --resolution {arch['resolution']}")
+    arch["channels"] = tuple(arch["channels"])
+    vcfg = build(VAETrainConfig, VAE_PRESETS, [cfg.vae_preset],
+                 {**arch, "max_steps": cfg.vae_steps, "seed": cfg.seed, "threads": cfg.threads})
+    if (out / "ckpt.pt").exists():
+        _, ckpt, _ = read_checkpoint(out)
+        if ckpt.get("step", 0) >= ckpt.get("total_steps", math.inf):
+            return out
+    return train_vae(vcfg, train_set, out, progress=False)
+
+
+def subset(src: Path, frac: float, out: Path) -> Path:
+    """The first ceil(frac * N) trajectories of dataset ``src`` as a dataset in ``out`` (its
+    tasks.json lists only the envs those trajectories visit)."""
+    ds = ShardedDataset(src)
+    n = max(1, math.ceil(frac * len(ds)))
+    request = {"format": FORMAT, "kind": ds.manifest["kind"], "name": ds.manifest["name"],
+               "subset_of": str(src.resolve()), "n_trajectories": n}
+    if begin_dataset(out, request):
+        return out
+    entries, left = [], n
+    for i, shard in enumerate(ds.shards):
+        if left <= 0:
+            break
+        k = min(left, shard.n)
+        entries.append(write_shard(out, i, {key: np.asarray(shard.arrays[key][:k])
+                                            for key in shard.arrays}))
+        left -= k
+    ids = set(ds.column("task_id")[:n].tolist()) if "task_id" in ds.keys else set()
+    if (src / "tasks.json").exists():
+        tasks = read_json(src / "tasks.json")
+        tasks["tasks"] = [t for t in tasks["tasks"] if t["task_id"] in ids]
+        write_json_atomic(out / "tasks.json", tasks)
+    manifest = dict(ds.manifest, shards=entries, subset={"of": str(src.resolve()),
+                                                          "fraction": frac, "n_trajectories": n})
+    manifest["config"] = dict(manifest["config"], n_trajectories=n,
+                              n_envs=len(ids))
+    write_json_atomic(out / "manifest.json", manifest)
+    return out
+
+
+def _run_config(cfg: TransferConfig, maze_meta: dict, init_from: str, traj_len: int):
+    from l2world.train.config import run_config_from_dict
+    rc = run_config_from_dict(maze_meta["run"])
+    seq = rc.data.seq_len if 0 < rc.data.seq_len <= traj_len else 0
+    seg = rc.data.segment_len if rc.data.segment_len < (seq or traj_len) else 0
+    return dataclasses.replace(
+        rc, data=dataclasses.replace(rc.data, seq_len=seq, segment_len=seg),
+        optim=dataclasses.replace(rc.optim, max_steps=cfg.steps, batch_size=cfg.batch_size,
+                                  lr=cfg.lr, lr_final=cfg.lr_final, init_from=init_from,
+                                  warmup_steps=cfg.warmup_steps, seed=cfg.seed),
+        runtime=dataclasses.replace(rc.runtime, threads=cfg.threads, device="cpu",
+                                    ckpt_every=max(1, cfg.steps // 4), keep_every=0))
+
+
+def _finished(run: Path, steps: int) -> bool:
+    import torch
+    if not (run / "ckpt.pt").exists():
+        return False
+    return int(torch.load(run / "ckpt.pt", map_location="cpu", weights_only=False)
+               .get("step", 0)) >= steps
+
+
+def run_transfer(cfg: TransferConfig, maze_run: str | Path, train_set: str | Path,
+                 eval_sets: list, out: str | Path, progress: bool = True) -> Path:
+    """The whole study into ``out`` (resumable); returns the path of ``transfer.json``."""
+    from l2world.eval.evaluate import evaluate, results_path
+    from l2world.report.report import report
+    from l2world.train.encode import encode_dataset
+    from l2world.train.trainer import train
+    maze_run, train_set, out = Path(maze_run), Path(train_set), Path(out)
+    if not (maze_run / "config.json").exists():
+        raise TransferError(f"--maze-run {maze_run}: not an l2world run (no config.json)")
+    maze_meta = read_json(maze_run / "config.json")
+    if not eval_sets:
+        raise TransferError("--eval: give at least one evaluation set (the unseen one first)")
+    out.mkdir(parents=True, exist_ok=True)
+    note = lambda s: print(f"transfer: {s}", flush=True) if progress else None  # noqa: E731
+    note("vae")
+    vae = _vae(cfg, maze_meta, train_set, out / "vae")
+    note("encode")
+    latents = encode_dataset(vae, train_set, out / "latents", progress=False,
+                             threads=cfg.threads)
+    traj_len = int(ShardedDataset(latents).manifest["config"]["traj_len"])
+    runs = []
+    for f in cfg.fractions:
+        data = subset(latents, f, out / "data" / _percent(f))
+        for kind, init in (("pretrained", str(maze_run.resolve())), ("scratch", "")):
+            run = out / "runs" / f"{kind}-{_percent(f)}"
+            if not _finished(run, cfg.steps):
+                note(f"train {run.name}")
+                train(_run_config(cfg, maze_meta, init, traj_len), data, run, progress=progress)
+            runs.append({"run": str(run), "init": kind, "fraction": f,
+                         "n_trajectories": len(ShardedDataset(data))})
+    results = out / "results"
+    for r in runs:
+        step = cfg.steps
+        for ds in eval_sets:
+            name = ShardedDataset(ds).manifest["name"]
+            if not results_path(results, Path(r["run"]).name, name, step, 0).with_suffix(
+                    ".json").exists():
+                note(f"evaluate {Path(r['run']).name} on {name}")
+                evaluate(r["run"], ds, results, batch_size=64, progress=False,
+                         threads=cfg.threads, contexts=cfg.contexts, horizons=cfg.horizons)
+    report([results], out / "report")
+    summary = {"maze_run": str(maze_run.resolve()), "train_set": str(train_set.resolve()),
+               "eval_sets": [str(Path(e).resolve()) for e in eval_sets],
+               "config": dataclasses.asdict(cfg), "runs": runs,
+               "summary": summarise(results, cfg.early_t)}
+    write_json_atomic(out / "transfer.json", summary)
+    (out / "transfer.md").write_text(summary_markdown(summary))
+    return out / "transfer.json"
+
+
+def summarise(results: Path, early_t: int) -> list[dict]:
+    """Per (run, eval set): one-step PSNR early (t <= early_t), late (t > T / 2) and the gain,
+    mean and 95 % t-interval half-width over trajectories."""
+    from l2world.eval.results import read_results, result_files
+    from l2world.eval.stats import mean_ci
+    res = read_results(result_files([results]))
+    one = (res["metric"] == "psnr") & (res["k"] == 1)
+    rows = []
+    for model, ds in sorted({(m, d) for m, d in zip(res["model"][one], res["dataset"][one])}):
+        sel = one & (res["model"] == model) & (res["dataset"] == ds)
+        t, traj, v = res["t"][sel], res["trajectory"][sel], res["value"][sel]
+        half = t.max() / 2
+        per = {w: [] for w in ("early", "late", "gain")}
+        for j in np.unique(traj):
+            e, lt = v[(traj == j) & (t <= early_t)], v[(traj == j) & (t > half)]
+            per["early"].append(e.mean())
+            per["late"].append(lt.mean())
+            per["gain"].append(lt.mean() - e.mean())
+        row = {"model": str(model), "dataset": str(ds), "n_trajectories": len(per["early"])}
+        for w, x in per.items():
+            row[w], row[f"{w}_ci"] = (round(float(y), 3) for y in mean_ci(np.array(x)))
+        rows.append(row)
+    return rows
+
+
+def summary_markdown(s: dict) -> str:
+    lines = ["# Transfer: maze -> MiniWorld", "",
+             f"maze run: `{s['maze_run']}`; training set: `{s['train_set']}`", "",
+             "One-step PSNR (dB), mean +- 95 % CI over trajectories; early: t <= "
+             f"{s['config']['early_t']}, late: second half of the trajectory.", "",
+             "| run | eval set | trajectories | early | late | late - early |",
+             "|---|---|---|---|---|---|"]
+    for r in s["summary"]:
+        lines.append(f"| {r['model']} | {r['dataset']} | {r['n_trajectories']} | "
+                     f"{r['early']:.2f} +- {r['early_ci']:.2f} | {r['late']:.2f} +- "
+                     f"{r['late_ci']:.2f} | {r['gain']:.2f} +- {r['gain_ci']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _cli(a: argparse.Namespace) -> None:
+    presets = [p for item in a.preset for p in item.split(",") if p]
+    cfg = build(TransferConfig, PRESETS, presets, a.set)
+    path = run_transfer(cfg, a.maze_run, a.train, a.eval, a.out, progress=not a.no_progress)
+    print(f"transfer ready: {path} (report: {Path(a.out) / 'report'})")
+
+
+def add_parser(subparsers) -> None:
+    t = subparsers.add_parser("transfer", help="maze -> MiniWorld: new VAE, fine-tune vs "
+                              "scratch over data fractions, evaluate, report")
+    t.add_argument("--maze-run", required=True, metavar="RUN", help="a trained maze image run")
+    t.add_argument("--train", required=True, metavar="DIR", help="new-domain frame set")
+    t.add_argument("--eval", required=True, nargs="+", metavar="EVALDIR",
+                   help="new-domain evaluation sets (unseen, and seen if wanted)")
+    t.add_argument("--out", required=True, metavar="DIR", help="study directory (resumes)")
+    t.add_argument("--preset", nargs="+", default=["cpu"], help=f"{', '.join(PRESETS)}")
+    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override TransferConfig fields (tuples as JSON lists)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bars")
+    t.set_defaults(func=_cli)
