@@ -76,6 +76,14 @@ def _report(a):
     print(f"report: {md} and {md.with_suffix('.html')}")
 
 
+def _diagnose(a):
+    from l2world.eval.diagnose.cli import run_from_args
+    from l2world.report.diagnostics import draw_result
+    for path in run_from_args(a):
+        figs = [str(f) for f in draw_result(path) if f.is_file()]
+        print(f"diagnostic: {path}" + (f"; figures: {', '.join(figs)}" if figs else ""))
+
+
 def _strips(a):
     from l2world.report.strips import StripsConfig, strips
     cfg = StripsConfig(t=tuple(a.t), k=a.k, n=a.n, pick=a.pick, search=a.search)
@@ -224,6 +232,8 @@ def parser() -> argparse.ArgumentParser:
     add_verify_parser(sub)
     from l2world.envs.maze.show import add_show_parser
     add_show_parser(sub)
+    from l2world.eval.diagnose.cli import add_parser as add_diagnose_parser
+    add_diagnose_parser(sub, _diagnose)
     from l2world.train.transfer import add_parser as add_transfer_parser
     add_transfer_parser(sub)
 

@@ -9,6 +9,7 @@ Contract (the trainer and the evaluator use nothing else):
     errors = model.errors(pred, x_t, x_next)                     # {metric: [B]} of o_{t+1}
     x_next_in = model.as_input(pred, x_true_next)                # optional: feed pred back
     x = model.prepare_inputs(x)                                  # optional batched precompute
+    feats = model.memory_features(state)                         # optional: {layer: [B, F]}
     state2 = copy_state(state)                                   # cheap fork for rollouts
 
 ``batch`` is a dict of tensors [B, L+1, ...] for ``model.train_keys`` (one step of overlap, so
@@ -91,6 +92,12 @@ class WorldModel(nn.Module):
         of which only the action and episode keys may be used (never its observation)."""
         raise ModelError(f"model {self.name!r} cannot feed back its predictions (no as_input): "
                          "evaluate with --horizons 1")
+
+    def memory_features(self, state) -> dict[int, torch.Tensor]:
+        """Optional, for ``l2world diagnose memory-map``: the recurrent memory of the state
+        after a step, {layer l (1-based): [B, F] features}."""
+        raise ModelError(f"model {self.name!r} exposes no memory (no memory_features): "
+                         "diagnose memory-map needs a recurrent model that implements it")
 
     def config_dict(self) -> dict:
         return asdict(self.cfg)

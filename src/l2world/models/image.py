@@ -38,7 +38,7 @@ from l2world.models.base import ModelError, WorldModel, register
 from l2world.models.sequence import SequenceConfig, SequenceModel
 from l2world.models.ssim import ssim
 from l2world.models.vae import VAE, VAEConfig, frames_to_input, psnr, read_checkpoint
-from l2world.models.world_model import LatentDecoder
+from l2world.models.world_model import LatentDecoder, gsa_memory_features
 
 MIN_SIGMA = 1e-3  # floor of the predicted std: keeps log(sigma_hat) and the KL finite
 
@@ -239,6 +239,9 @@ class ImageWorldModel(WorldModel):
     def as_input(self, pred, x_true: dict) -> dict:
         """Predicted latent s_hat [B, Z] -> the next step's input, with the true action."""
         return {self.spec.obs_key: pred, "action": x_true["action"]}
+
+    def memory_features(self, state) -> dict[int, torch.Tensor]:
+        return gsa_memory_features(state)
 
     @torch.no_grad()
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:

@@ -52,6 +52,13 @@ class WorldModelConfig:
                               n_slots=self.n_slots, chunk_size=chunk_size)
 
 
+def gsa_memory_features(state) -> dict[int, torch.Tensor]:
+    """The memory phi_t of every GSA layer of a ``SequenceModel`` state (per layer hk
+    [B, H, K, M], hv [B, H, M, V]), flattened: {l (1-based): [B, H*M*(K+V)]}."""
+    return {i + 1: torch.cat([hk.flatten(1), hv.flatten(1)], 1).float()
+            for i, (hk, hv) in enumerate(state)}
+
+
 class LatentDecoder(nn.Module):
     """g_S: one-hidden-layer MLP with LayerNorm and a residual connection (appendix B.2)."""
 
@@ -159,6 +166,9 @@ class RawWorldModel(WorldModel):
         if s.reset_key:
             x[s.reset_key] = torch.zeros_like(x_true[s.reset_key])
         return x
+
+    def memory_features(self, state) -> dict[int, torch.Tensor]:
+        return gsa_memory_features(state)
 
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
         """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode."""

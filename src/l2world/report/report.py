@@ -1,5 +1,6 @@
 """``l2world report``: figures (PNG), a Markdown report and the same as one self-contained HTML
-page (``report/html.py``), built from results files alone."""
+page (``report/html.py``), built from results files alone, with a section per diagnostic
+whose ``l2world diagnose`` results lie in the results directories (``report/diagnostics.py``)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  
 from l2world.eval.results import read_results, result_files  # noqa: E402
 from l2world.report.tables import paper_tables  # noqa: E402
 from l2world.report.html import write_html  # noqa: E402
+from l2world.report.diagnostics import sections as diagnostic_sections  # noqa: E402
 
 DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]
 TITLES = {"eval-seen-4envs": "Seen (4-envs' environments)", "eval-scope1": "Unseen, Scope 1",
@@ -270,6 +272,7 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
         plot_bme(pairs, out / "bme.png")
         md += ["## Best-matching error (unseen environments)", "",
                "![BME](bme.png)", "", bme_table(pairs), ""]
+    md += diagnostic_sections(results, out)
     (out / "report.md").write_text("\n".join(md))
     write_html(out, "\n".join(md), results, files)
     return out / "report.md"

@@ -1,0 +1,101 @@
+"""``l2world diagnose checkpoints`` (paper Sec. 4.1, "Over-training reduces generalization when
+training environments are insufficient"): several saved checkpoints of one run evaluated side
+by side on seen and unseen sets, the one-step error vs context length T per checkpoint.
+
+The checkpoints are the run's snapshots (``runtime.keep_every``: ``RUN/snapshots/
+step-NNNNNNN.pt``, each a real save at its own step) and its final ``RUN/ckpt.pt``; ``steps``
+picks some of them. Each (checkpoint, set) is one ``l2world evaluate`` results file in
+``OUT/checkpoints-results/`` (keyed by step, so they never overwrite each other); the summary
+holds, per set and checkpoint, the error by T range and the curve vs T (mean, 95 % CI over
+envs; ``eval.aggregate``).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from l2world.eval.aggregate import error_in_range, error_vs_context
+from l2world.eval.diagnose.common import (SPLITS, DiagnoseError, header, open_eval,
+                                          pick_metric, result_path, tolist, write_result)
+from l2world.eval.evaluate import evaluate
+from l2world.eval.results import read_results
+
+RANGES = ((1, 1), (2, 10), (11, 100), (101, 10**9))
+SNAPSHOT = re.compile(r"step-(\d+)\.pt$")
+
+
+def _range_name(a: int, b: int) -> str:
+    return str(a) if a == b else (f">={a}" if b >= 10**9 else f"{a}-{b}")
+
+
+@dataclass(frozen=True)
+class CheckpointsConfig:
+    steps: tuple[int, ...] = ()  # checkpoint steps to evaluate; () = every snapshot + final
+    contexts: tuple[int, ...] = (1, 10, 100, 1000, 10000)
+    horizons: tuple[int, ...] = (1,)
+    metric: str | None = None
+    batch_size: int = 512
+    seed: int = 0
+
+
+def run_checkpoints(run) -> dict[int, Path]:
+    """{step: checkpoint file} of a run: its snapshots and its final ckpt.pt."""
+    run = Path(run)
+    found = {int(m.group(1)): p for p in sorted((run / "snapshots").glob("step-*.pt"))
+             if (m := SNAPSHOT.search(p.name))}
+    final = run / "ckpt.pt"
+    if final.is_file():
+        step = int(torch.load(final, map_location="cpu", weights_only=False).get("step", -1))
+        found.setdefault(step, final)
+    if not found:
+        raise DiagnoseError(f"{run}: no checkpoints (ckpt.pt or snapshots/step-*.pt)")
+    return dict(sorted(found.items()))
+
+
+def diagnose_checkpoints(run, datasets, out, cfg: CheckpointsConfig = CheckpointsConfig(),
+                         device: str = "cpu", threads: int = 0, command: str | None = None
+                         ) -> list[Path]:
+    """One summary per evaluation set (keyed by the run's last evaluated step)."""
+    have = run_checkpoints(run)
+    steps = list(cfg.steps) or list(have)
+    missing = [s for s in steps if s not in have]
+    if missing:
+        raise DiagnoseError(f"{run}: no checkpoint at step {missing[0]}; saved: "
+                            f"{', '.join(map(str, have))} (train with --set keep_every=N)")
+    if len(steps) < 2:
+        print(f"note: {run} has one checkpoint ({steps[0]}); keep snapshots with "
+              "--set keep_every=N to compare several")
+    paths = []
+    for ds in datasets:
+        files = [evaluate(run, ds, Path(out) / "checkpoints-results", cfg.batch_size,
+                          checkpoint=have[s], device=device, progress=False, threads=threads,
+                          contexts=cfg.contexts, horizons=cfg.horizons, seed=cfg.seed)
+                 for s in steps]
+        res = read_results(files)
+        metric = pick_metric([m for m in dict.fromkeys(res["metric"].tolist())
+                              if m != "bme" and "@" not in m], cfg.metric)
+        rows = []
+        for s in steps:
+            sub = {k: v[res["step"] == s] for k, v in res.items()}
+            for flag, split in SPLITS:
+                part = {k: v[sub["seen"].astype(bool) == flag] for k, v in sub.items()}
+                if not (part["metric"] == metric).any():
+                    continue
+                ranges = {_range_name(a, b): error_in_range(part, a, b, metric)
+                          for a, b in RANGES}
+                curve = error_vs_context(part, metric=metric)[0]
+                rows.append({"step": s, "split": split, "checkpoint": str(have[s]),
+                             "T": tolist(curve["T"]), "mean": tolist(curve["mean"]),
+                             "ci": tolist(curve["ci"]), "n_envs": curve["n_envs"].tolist(),
+                             "ranges": {r: list(next(iter(c.values()))) if c else None
+                                        for r, c in ranges.items()}})
+        o = open_eval(run, ds, have[steps[-1]], device, threads, cfg.seed)
+        payload = {**header("checkpoints", o, cfg.seed, asdict(cfg), command), "metric": metric,
+                   "steps": steps, "results_files": [str(f) for f in files], "rows": rows}
+        paths.append(write_result(result_path(out, "checkpoints", o.name, payload["dataset"],
+                                              o.step, cfg.seed), payload))
+    return paths
