@@ -131,6 +131,10 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--maze-size", type=int, help="maze, custom set: grid side N (odd, default 15)")
     g.add_argument("--eval-seen-of", metavar="NAME", help="maze: the seen-env eval set of NAME")
     g.add_argument("--eval-unseen-of", metavar="NAME", help="maze: the unseen eval set of NAME")
+    g.add_argument("--texture-filter", choices=["mip", "nearest"], default="mip",
+                   help="maze: texture lookup, mip (filtered, default) or nearest (unfiltered)")
+    g.add_argument("--part", metavar="I/N", help="maze: write only part I of N (1-based), "
+                   "joined by `l2world join`")
     g.add_argument("--view", choices=["first-person", "topdown"], default="first-person",
                    help="maze: the paper's 3D frames, or the egocentric top-down window with "
                    "3 discrete actions (the CPU rung, docs/results.md)")
@@ -230,6 +234,8 @@ def parser() -> argparse.ArgumentParser:
     add_vae_parsers(sub)
     from l2world.data.verify import add_parser as add_verify_parser
     add_verify_parser(sub)
+    from l2world.data.parts import add_parser as add_join_parser
+    add_join_parser(sub)
     from l2world.envs.maze.show import add_show_parser
     add_show_parser(sub)
     from l2world.eval.diagnose.cli import add_parser as add_diagnose_parser

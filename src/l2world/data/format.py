@@ -53,7 +53,8 @@ def sha256_file(path: Path, block: int = 1 << 22) -> str:
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    # pid and a random tag: parts on several machines may write one shared directory
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}.{os.urandom(4).hex()}")
     with open(tmp, "w") as f:
         json.dump(obj, f, indent=1, sort_keys=False)
         f.write("\n")
@@ -111,10 +112,13 @@ def finished_shard(root: Path, index: int) -> dict | None:
         return None
 
 
-def remove_partial_shards(root: Path) -> int:
-    """Delete temporary folders that a killed run left behind; returns how many."""
+def remove_partial_shards(root: Path, indices=None) -> int:
+    """Delete temporary folders that a killed run left behind (only those of shards in
+    ``indices``, if given: other parts may be writing theirs); returns how many."""
     n = 0
     for p in root.glob("shard-*.tmp*"):
+        if indices is not None and int(p.name[6:11]) not in indices:
+            continue
         shutil.rmtree(p, ignore_errors=True)
         n += 1
     return n
@@ -130,20 +134,23 @@ def check_request(root: Path, request: dict) -> None:
                 f"{root} holds a different dataset (differs in: {', '.join(diff)}: "
                 f"{ {k: old.get(k) for k in diff} } vs { {k: request.get(k) for k in diff} }); "
                 "choose another --out")
-    elif root.exists() and any(root.iterdir()):
+    elif root.exists() and any(".tmp" not in p.name for p in root.iterdir()):
+        # (a part starting beside another in one directory may see only its dataset.json.tmp*)
         raise DatasetError(f"{root} exists, is not empty and holds no l2world dataset; "
                            "choose another --out")
 
 
-def begin_dataset(root: Path, request: dict) -> bool:
+def begin_dataset(root: Path, request: dict, shards=None) -> bool:
     """Open ``root`` for writing the dataset ``request`` describes (refusing anything else);
-    returns True when that dataset is already complete there."""
+    returns True when that dataset is already complete there. ``shards``: the indices this
+    run writes (one part of the set, ``data.parts``), whose half-written folders alone are
+    removed; default all."""
     check_request(root, request)
     if (root / "manifest.json").exists():
         return True
     root.mkdir(parents=True, exist_ok=True)
     write_json_atomic(root / "dataset.json", request)
-    remove_partial_shards(root)
+    remove_partial_shards(root, shards)
     return False
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from l2world import __version__
@@ -22,10 +23,12 @@ from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dat
                                  write_json_atomic)
 from l2world.data.maze_sets import (MAZE_SIZE, SETS, MazeSetSpec, _name_key, custom_name,
                                     eval_name, get_spec, make_task, overlap_with_training_sets)
-from l2world.data.pool import write_shards
+from l2world.data.parts import parse_part, part_file, part_range, write_part
+from l2world.data.pool import shard_ranges, write_shards
 from l2world.data.spec import maze_spec
-from l2world.envs.maze.oracle import OracleAgent, behaviour_action
+from l2world.envs.maze.oracle import BatchOracle, behaviour_action
 from l2world.envs.maze.task import MazeTask, free_cells
+from l2world.envs.maze.textures import TEXTURE_FILTERS
 from l2world.envs.maze.vector import MazeBatch
 
 __all__ = ["SETS", "MazeSetSpec", "custom_name", "eval_name", "generate_maze", "get_spec",
@@ -43,14 +46,14 @@ def _start_pose(task: MazeTask, rng: np.random.Generator) -> tuple[float, float,
 
 
 def rollout(tasks: list[MazeTask], rngs: list[np.random.Generator], traj_len: int,
-            resolution: int) -> dict[str, np.ndarray]:
+            resolution: int, texture_filter: str = "mip") -> dict[str, np.ndarray]:
     """One trajectory per task with the noisy oracle; arrays [N, T, ...] (schema in the docs)."""
     n = len(tasks)
     noise = np.array([r.uniform(*NOISE_RANGE) for r in rngs])
     starts = np.array([_start_pose(t, r) for t, r in zip(tasks, rngs)])
-    batch = MazeBatch(tasks, resolution=resolution)
+    batch = MazeBatch(tasks, resolution=resolution, texture_filter=texture_filter)
     frames, info = batch.reset(rng=rngs, poses=starts)
-    oracles = [OracleAgent(t, batch.dynamics) for t in tasks]
+    oracle = BatchOracle(tasks, batch._arrays["grids"], batch.dynamics)  # = OracleAgent per task
     out = {
         "frames": np.empty((n, traj_len, resolution, resolution, 3), np.uint8),
         "action": np.empty((n, traj_len), np.uint8),
@@ -63,8 +66,8 @@ def rollout(tasks: list[MazeTask], rngs: list[np.random.Generator], traj_len: in
         out["frames"][:, t] = frames
         out["pose"][:, t] = batch.poses
         out["target"][:, t] = batch.current_targets()
-        action = np.array([behaviour_action(o.act(p, c), e, r) for o, p, c, e, r in
-                           zip(oracles, batch.poses, batch.target_cells(), noise, rngs)])
+        expert = oracle.act(batch.poses, batch.target_cells())
+        action = np.array([behaviour_action(a, e, r) for a, e, r in zip(expert, noise, rngs)])
         frames, reward, terminated, info = batch.step(action)
         out["action"][:, t] = action
         out["reward"][:, t] = reward
@@ -81,16 +84,23 @@ def trajectory_rng(spec: MazeSetSpec, seed: int, i: int) -> np.random.Generator:
                                                                          i)))
 
 
-def generate_shard(name: str, seed: int, scale: float, resolution: int, start: int,
-                   stop: int) -> dict[str, np.ndarray]:
+def generate_shard(name: str, seed: int, scale: float, resolution: int, texture_filter: str,
+                   start: int, stop: int) -> dict[str, np.ndarray]:
     """Trajectories [start, stop) of set ``name``; trajectory i depends only on (set, seed,
-    scale, resolution, i)."""
+    scale, resolution, texture_filter, i)."""
     spec = get_spec(name)
     _, traj_len = spec.sizes(scale)
     env_index = np.arange(start, stop) % spec.n_envs
     tasks = [make_task(seed, spec.env_source, int(e), spec.maze_size) for e in env_index]
     rngs = [trajectory_rng(spec, seed, i) for i in range(start, stop)]
-    data = rollout(tasks, rngs, traj_len, resolution)
+    # One render thread: the pool's processes are the parallelism, and numba's threads on a
+    # batch of 8 small frames mostly wait for each other (10-50x slower on a loaded 2-core CPU).
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        data = rollout(tasks, rngs, traj_len, resolution, texture_filter)
+    finally:
+        numba.set_num_threads(threads)
     data["env_index"] = env_index.astype(np.int32)
     data["task_id"] = np.array([t.task_id for t in tasks], dtype="<U16")
     return data
@@ -107,24 +117,34 @@ def describe(spec: MazeSetSpec, seed: int, scale: float, resolution: int) -> dic
 
 def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                   workers: int = 1, resolution: int | None = None, progress: bool = True,
-                  shard_frames: int = SHARD_FRAMES) -> Path:
+                  shard_frames: int = SHARD_FRAMES, texture_filter: str = "mip",
+                  part: tuple[int, int] | None = None) -> Path:
     """Generate the named maze set into `out` (resumable, same bytes for any `workers` or
-    shard size)."""
+    shard size). `texture_filter`: the renderer's ("mip" or "nearest", recorded in the
+    request, so a set is never resumed in the other mode). `part` (I, N): write only part I of
+    N, to be joined by `data.parts.join_parts` into the bytes of a single run."""
     spec = get_spec(name)
     if not (scale > 0 and np.isfinite(scale)):
         raise DatasetError(f"--scale must be a positive number, got {scale}")
     if workers < 1:
         raise DatasetError(f"--workers must be >= 1, got {workers}")
+    if texture_filter not in TEXTURE_FILTERS:
+        raise DatasetError(f"--texture-filter must be one of {', '.join(TEXTURE_FILTERS)}, "
+                           f"got {texture_filter!r}")
     resolution = int(resolution or spec.resolution)
     if not 32 <= resolution <= 512:
         raise DatasetError(f"--resolution must lie in [32, 512], got {resolution}")
     root = Path(out)
     info = describe(spec, seed, scale, resolution)
+    info["texture_filter"] = texture_filter
     shard_traj = max(1, shard_frames // info["traj_len"])
+    mine = None if part is None else part_range(len(shard_ranges(info["n_trajectories"],
+                                                                 shard_traj)), part)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
                "seed": seed, "scale": scale, "resolution": resolution, "shard_traj": shard_traj,
-               "env_set": spec.env_source, "maze_size": spec.maze_size}
-    if begin_dataset(root, request):
+               "env_set": spec.env_source, "maze_size": spec.maze_size,
+               "texture_filter": texture_filter}
+    if begin_dataset(root, request, mine) or (part and (root / part_file(part)).exists()):
         return root
 
     tasks = [make_task(seed, spec.env_source, e, spec.maze_size) for e in range(spec.n_envs)]
@@ -134,16 +154,22 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
     if spec.unseen and any(overlap.values()):
         raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
 
-    shards, seconds = write_shards(root, generate_shard, (name, seed, scale, resolution),
+    shards, seconds = write_shards(root, generate_shard,
+                                   (name, seed, scale, resolution, texture_filter),
                                    info["n_trajectories"], shard_traj, info["traj_len"],
-                                   workers, progress, desc=f"generate {name}", unit="frame")
-    write_json_atomic(root / "manifest.json", {
+                                   workers, progress, desc=f"generate {name}", unit="frame",
+                                   only=mine)
+    manifest = {
         "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
         "split": spec.split, "l2world_version": __version__, "config": info,
         "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
         "spec": maze_spec(resolution).to_dict(), "shards": shards,
         "generation_seconds": round(seconds, 3), "workers": workers,
-    })
+    }
+    if part is not None:
+        write_part(root, part, request, mine, manifest)
+    else:
+        write_json_atomic(root / "manifest.json", manifest)
     return root
 
 
@@ -172,7 +198,9 @@ def maze_name_from_args(args) -> str:
 
 def generate_maze_from_args(args) -> Path:
     """`l2world generate maze`: args has dataset, out, scale, seed, workers, resolution,
-    no_progress and the custom-set flags."""
+    no_progress, the custom-set flags and optionally texture_filter and part ("I/N")."""
     return generate_maze(maze_name_from_args(args), args.out, scale=args.scale, seed=args.seed,
                          workers=args.workers, resolution=args.resolution,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress,
+                         texture_filter=getattr(args, "texture_filter", "mip"),
+                         part=parse_part(getattr(args, "part", None)))

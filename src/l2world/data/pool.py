@@ -32,15 +32,16 @@ def _job(job) -> tuple[int, dict]:
 
 def write_shards(root: Path, make_shard: Callable, args: tuple, n_traj: int, shard_traj: int,
                  traj_len: int, workers: int = 1, progress: bool = True, desc: str = "",
-                 unit: str = "step") -> tuple[list[dict], float]:
-    """Write every missing shard of a set of ``n_traj`` trajectories of ``traj_len`` steps;
-    returns (manifest entries of all shards in order, seconds spent on the missing ones)."""
+                 unit: str = "step", only: range | None = None) -> tuple[list[dict], float]:
+    """Write every missing shard of a set of ``n_traj`` trajectories of ``traj_len`` steps
+    (only the shards whose index is in ``only``, if given: one part of the set, ``data.parts``);
+    returns (manifest entries of those shards in order, seconds spent on the missing ones)."""
     ranges = shard_ranges(n_traj, shard_traj)
-    entries = {k: e for k in range(len(ranges)) if (e := finished_shard(root, k)) is not None}
-    todo = [(make_shard, str(root), args, k, a, b)
-            for k, (a, b) in enumerate(ranges) if k not in entries]
+    mine = range(len(ranges)) if only is None else only
+    entries = {k: e for k in mine if (e := finished_shard(root, k)) is not None}
+    todo = [(make_shard, str(root), args, k, *ranges[k]) for k in mine if k not in entries]
     t0 = time.perf_counter()
-    bar = tqdm(total=n_traj * traj_len, unit=unit, unit_scale=True, desc=desc,
+    bar = tqdm(total=sum(ranges[k][1] - ranges[k][0] for k in mine) * traj_len, unit=unit, unit_scale=True, desc=desc,
                initial=sum(e["n_trajectories"] for e in entries.values()) * traj_len,
                disable=not progress, dynamic_ncols=True)
     serial = workers == 1 or len(todo) <= 1
@@ -49,4 +50,4 @@ def write_shards(root: Path, make_shard: Callable, args: tuple, n_traj: int, sha
         for k, entry in map(_job, todo) if serial else pool.imap_unordered(_job, todo):
             entries[k] = entry
             bar.update(entry["n_trajectories"] * traj_len)
-    return [entries[k] for k in range(len(ranges))], time.perf_counter() - t0
+    return [entries[k] for k in mine], time.perf_counter() - t0

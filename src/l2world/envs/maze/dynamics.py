@@ -61,7 +61,10 @@ def disc_hits_wall(grid: np.ndarray, cell_size: float, x: float, y: float, radiu
             # Nearest point of the cell's square to the disc centre.
             nx = min(max(x, c * cell_size), (c + 1) * cell_size)
             ny = min(max(y, r * cell_size), (r + 1) * cell_size)
-            if (nx - x) ** 2 + (ny - y) ** 2 < radius * radius:
+            dx, dy = nx - x, ny - y
+            # d * d, not d ** 2: CPython's ** calls libm pow(), which differs from the product
+            # in the last bit for ~1 in 1000 values, and the compiled kernel multiplies
+            if dx * dx + dy * dy < radius * radius:
                 return True
     return False
 

@@ -162,3 +162,56 @@ def behaviour_action(oracle_action: int, noise: float, rng: np.random.Generator)
     if rng.random() < noise:
         return int(rng.integers(len(ACTIONS)))
     return int(oracle_action)
+
+
+class BatchOracle:
+    """`OracleAgent.act` for B mazes at once: `act(poses [B, 3], target_cells [B]) -> int64 [B]`.
+
+    Fast path of `OracleAgent` (same actions, tests/envs/maze/test_motion_kernels.py): the
+    waypoint choice and the 17 one-step simulations run in `motion_kernels.oracle_batch_k`.
+    `grids [B, n, n]` are the tasks' grids padded with walls (`render.stack_task_arrays`);
+    distance fields are computed once per (task, target) by `distance_field`.
+    """
+
+    def __init__(self, tasks, grids: np.ndarray, dynamics_config: DynamicsConfig | None = None,
+                 heading_weight: float = 1.0, collision_cost: float = 100.0) -> None:
+        from l2world.envs.maze.motion_kernels import oracle_batch_k
+        self._kernel = oracle_batch_k
+        self.tasks = list(tasks)
+        self.dynamics = dynamics_config or DynamicsConfig()
+        self.heading_weight = float(heading_weight)
+        self.collision_cost = float(collision_cost)
+        self._grids = np.ascontiguousarray(grids, dtype=np.int8)
+        self._cell_size = np.array([t.cell_size for t in self.tasks], np.float64)
+        self._turns = np.array([a[0] for a in ACTIONS], np.float64)
+        self._speeds = np.array([a[1] for a in ACTIONS], np.float64)
+        self._fields = np.full(self._grids.shape, np.inf)
+        self._field_of: list[Cell | None] = [None] * len(self.tasks)
+        self._cache: dict[tuple[str, Cell], np.ndarray] = {}
+
+    def _field(self, b: int, target: Cell) -> None:
+        if self._field_of[b] == target:
+            return
+        task = self.tasks[b]
+        key = (task.task_id, target)
+        if key not in self._cache:
+            self._cache[key] = distance_field(task.grid_array(), target)
+        m = task.n
+        self._fields[b, :m, :m] = self._cache[key]
+        self._field_of[b] = target
+
+    def act(self, poses: np.ndarray, target_cells) -> np.ndarray:
+        has = np.array([c is not None for c in target_cells], np.bool_)
+        for b, c in enumerate(target_cells):
+            if c is not None:
+                self._field(b, (int(c[0]), int(c[1])))
+        actions = np.zeros(len(self.tasks), np.int64)
+        d = self.dynamics
+        bad = self._kernel(self._grids, self._cell_size, np.ascontiguousarray(poses, np.float64),
+                           self._fields, has, self._turns, self._speeds, float(d.dt),
+                           int(d.substeps), float(d.radius), self.heading_weight,
+                           self.collision_cost, actions)
+        if bad >= 0:
+            cell = self.tasks[bad].cell_of(poses[bad][0], poses[bad][1])
+            raise EnvError(f"start: cell {cell} cannot reach the goal")
+        return actions

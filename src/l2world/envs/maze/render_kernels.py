@@ -1,7 +1,9 @@
 """Numba kernels of the maze ray caster. ``render.py`` holds the Python API and the docs of the
 camera model; this file only turns padded per-maze arrays into pixels.
 
-Shapes: B mazes (one pose each), n cells a side (padded), H x W pixels, N textures of S x S.
+Shapes: B mazes (one pose each), n cells a side (padded), H x W pixels, N textures of S x S,
+given as an atlas [N, S, S or 2S, 3] of `levels` mip levels (``textures.mip_atlas``; levels = 1
+is the plain textures, nearest texel).
 """
 
 from __future__ import annotations
@@ -24,6 +26,18 @@ def _texel(x, size):
     """Texel index of coordinate x (metres) on a texture that tiles every 1 m."""
     i = int(_frac(x) * size)
     return size - 1 if i >= size else i
+
+
+@njit(cache=True, inline="always")
+def _level(footprint, levels):
+    """Mip level whose texels best match a pixel covering `footprint` level-0 texels:
+    round(log2(footprint)), clipped to [0, levels - 1]."""
+    lv = 0
+    t = 1.4142135623730951
+    while lv < levels - 1 and footprint >= t:
+        lv += 1
+        t *= 2.0
+    return lv
 
 
 @njit(cache=True, inline="always")
@@ -95,9 +109,14 @@ def _cast_column(grid, omask, px, py, rdx, rdy, cs, lay_d, lay_k):
 
 
 @njit(cache=True)
-def _render_one(grid, wtex, omask, orgb, gtex, ctex, cs, ch, camh, fov, textures, px, py, th,
-                fog_rgb, fog_near, fog_far, alpha, out):
-    """Fill out [H, W, 3] with the view of one maze from pose (px, py, th)."""
+def _render_one(grid, wtex, omask, orgb, gtex, ctex, cs, ch, camh, fov, textures, levels, px, py,
+                th, fog_rgb, fog_near, fog_far, alpha, out):
+    """Fill out [H, W, 3] with the view of one maze from pose (px, py, th).
+
+    Footprints (level-0 texels per pixel, for the mip level): wall d / f per row and
+    d / (f |D_side|) per column (D_side the ray component along the wall normal; exact, as
+    screen-right is a unit vector); floor/ceiling t / f per column and t^2 |D| / (h f) per row,
+    h the camera's height above that plane; the larger of the two (isotropic)."""
     H, W = out.shape[0], out.shape[1]
     n = grid.shape[0]
     size = textures.shape[1]
@@ -106,9 +125,14 @@ def _render_one(grid, wtex, omask, orgb, gtex, ctex, cs, ch, camh, fov, textures
     rx, ry = math.sin(th), -math.cos(th)  # screen-right; heading grows to the left
     # perpendicular distance of the floor (dy > 0) or ceiling (dy < 0) seen by each row
     rowdist = np.empty(H)
+    rowfp = np.empty(H)  # floor/ceiling footprint across columns, texels
+    rowratio = np.empty(H)  # t / h: the along-row footprint is rowfp * rowratio * |D|
     for r in range(H):
         dy = r + 0.5 - 0.5 * H
-        rowdist[r] = camh * focal / dy if dy > 0.0 else (ch - camh) * focal / -dy
+        hgt = camh if dy > 0.0 else ch - camh
+        rowdist[r] = hgt * focal / abs(dy)
+        rowfp[r] = size * rowdist[r] / focal
+        rowratio[r] = rowdist[r] / hgt
     lay_d = np.empty(MAX_LAYERS)
     lay_k = np.empty(MAX_LAYERS, np.int64)
     lay_c = np.empty((MAX_LAYERS, 3))
@@ -123,13 +147,20 @@ def _render_one(grid, wtex, omask, orgb, gtex, ctex, cs, ch, camh, fov, textures
         if side == 0:
             u = py + d * rdy
             shade = abs(rdx) / raylen
+            across = abs(rdx)
         else:
             u = px + d * rdx
             shade = abs(rdy) / raylen
+            across = abs(rdy)
+        lw = 0
+        if levels > 1:
+            lw = _level(size * d / focal / min(1.0, max(across, 1e-9)), levels)
+        wsize = size >> lw
+        woff = 0 if lw == 0 else 2 * size - (size >> (lw - 1))
         shade = 0.3 + 0.7 * shade  # paper's renderer: |cos|; here an ambient floor keeps grazing walls visible
         ti = wtex[hr, hc] if hr >= 0 else 0
         ti = max(ti, 0)
-        tu = _texel(u, size)
+        tu = woff + _texel(u, wsize)
         wfog = _fog_weight(d * raylen, fog_near, fog_far)
         for j in range(nl):
             w = _fog_weight(lay_d[j] * raylen, fog_near, fog_far)
@@ -140,7 +171,7 @@ def _render_one(grid, wtex, omask, orgb, gtex, ctex, cs, ch, camh, fov, textures
             dy = r + 0.5 - 0.5 * H
             z = camh - dy * d / focal
             if 0.0 <= z <= ch:
-                tv = size - 1 - _texel(z, size)
+                tv = wsize - 1 - _texel(z, wsize)
                 gain = shade * (1.0 - wfog)
                 cr = gain * textures[ti, tv, tu, 0] + wfog * fr
                 cg = gain * textures[ti, tv, tu, 1] + wfog * fg
@@ -150,8 +181,12 @@ def _render_one(grid, wtex, omask, orgb, gtex, ctex, cs, ch, camh, fov, textures
                 tex = gtex if dy > 0.0 else ctex
                 wx = px + dist * rdx
                 wy = py + dist * rdy
-                tr = _texel(wy, size)
-                tc = _texel(wx, size)
+                lf = 0
+                if levels > 1:
+                    lf = _level(rowfp[r] * max(1.0, rowratio[r] * raylen), levels)
+                fsize = size >> lf
+                tr = _texel(wy, fsize)
+                tc = (0 if lf == 0 else 2 * size - (size >> (lf - 1))) + _texel(wx, fsize)
                 w = _fog_weight(dist * raylen, fog_near, fog_far)
                 gain = 1.0 - w
                 cr = gain * textures[tex, tr, tc, 0] + w * fr
@@ -170,10 +205,11 @@ def _render_one(grid, wtex, omask, orgb, gtex, ctex, cs, ch, camh, fov, textures
 
 @njit(cache=True, parallel=True)
 def render_batch_kernel(grids, wall_tex, obj_mask, obj_rgb, ground, ceil, cell_size, ceil_h,
-                        cam_h, fov, textures, poses, fog_rgb, fog_near, fog_far, alpha, out):
+                        cam_h, fov, textures, levels, poses, fog_rgb, fog_near, fog_far, alpha,
+                        out):
     """out [B, H, W, 3] uint8 <- B mazes, each seen from its own pose; threads split over B."""
     for b in prange(out.shape[0]):
         _render_one(grids[b], wall_tex[b], obj_mask[b], obj_rgb[b], ground[b], ceil[b],
-                    cell_size[b], ceil_h[b], cam_h[b], fov[b], textures,
+                    cell_size[b], ceil_h[b], cam_h[b], fov[b], textures, levels,
                     poses[b, 0], poses[b, 1], poses[b, 2], fog_rgb, fog_near, fog_far, alpha,
                     out[b])

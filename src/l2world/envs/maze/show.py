@@ -21,7 +21,7 @@ from l2world.envs.maze.env import Maze3DEnv
 from l2world.envs.maze.oracle import OracleAgent
 from l2world.envs.maze.render import render_frames
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, sample_task
-from l2world.envs.maze.textures import make_textures
+from l2world.envs.maze.textures import TEXTURE_FILTERS, make_textures
 
 WALL_RGB, FREE_RGB, PATH_RGB = (110, 110, 110), (235, 235, 235), (20, 20, 20)
 
@@ -79,6 +79,7 @@ def show_maze(
     resolution: int = 96,
     gif: bool = False,
     frames: int = 8,
+    texture_filter: str = "mip",
 ) -> list[Path]:
     """Sample the task of `seed`, run the noise-0 oracle for `steps` steps, write `out` (.png)
     and with `gif` also `out` with suffix .gif; returns the paths written."""
@@ -92,7 +93,7 @@ def show_maze(
     task = sample_task(MazeSamplerConfig(), seed=seed)
     poses = oracle_rollout(task, seed, steps)
     marks = [int(t) for t in np.linspace(0, len(poses) - 1, frames).round()]
-    views = render_frames(task, env_textures, poses[marks], R)  # [frames, R, R, 3]
+    views = render_frames(task, env_textures, poses[marks], R, texture_filter)  # [frames, R, R, 3]
     rows = 1 if frames == 1 else 2
     cols = math.ceil(frames / rows)
     sheet = Image.new("RGB", (2 * R + cols * R, 2 * R))
@@ -105,7 +106,7 @@ def show_maze(
     sheet.save(out)
     written = [out]
     if gif:
-        all_views = render_frames(task, env_textures, poses, R)  # [T + 1, R, R, 3]
+        all_views = render_frames(task, env_textures, poses, R, texture_filter)  # [T+1, R, R, 3]
         images = []
         for t, view in enumerate(all_views):
             img = Image.new("RGB", (2 * R, R))
@@ -120,7 +121,7 @@ def show_maze(
 
 def _show_maze_cmd(a: argparse.Namespace) -> None:
     for path in show_maze(a.seed, a.out, steps=a.steps, resolution=a.resolution, gif=a.gif,
-                          frames=a.frames):  # fmt: skip
+                          frames=a.frames, texture_filter=a.texture_filter):  # fmt: skip
         print(f"wrote {path}")
 
 
@@ -135,5 +136,7 @@ def add_show_parser(subparsers) -> argparse.ArgumentParser:
     m.add_argument("--steps", type=int, default=200, help="oracle steps")
     m.add_argument("--resolution", type=int, default=96, help="first-person frame side, 32..512")
     m.add_argument("--frames", type=int, default=8, help="first-person frames in the PNG")
+    m.add_argument("--texture-filter", choices=TEXTURE_FILTERS, default="mip",
+                   help="texture lookup: mip (filtered, default) or nearest (the old renderer)")
     m.set_defaults(func=_show_maze_cmd)
     return s

@@ -146,3 +146,34 @@ def make_textures(n: int = 96, size: int = 64, seed: int = 0) -> np.ndarray:
         out[i] = tex
     out.setflags(write=False)
     return out
+
+
+TEXTURE_FILTERS = ("mip", "nearest")
+"""Texture lookup modes of the renderer: "mip" (box-filtered level chosen by the pixel's
+footprint, the default) or "nearest" (the level-0 texel, the renderer before filtering)."""
+
+
+def mip_atlas(textures: np.ndarray) -> np.ndarray:
+    """uint8 `[N, S, 2S, 3]`: level 0 (the textures) in columns [0, S), and level l >= 1, the
+    box average of 2^l x 2^l texel blocks (rounded), at rows [0, S >> l), columns
+    [S (2 - 2^(1-l)), + S >> l); levels stop where S >> l is 1 or odd. Unused texels are 0."""
+    textures = np.asarray(textures)
+    n, s = textures.shape[0], textures.shape[1]
+    atlas = np.zeros((n, s, 2 * s, 3), np.uint8)
+    atlas[:, :, :s] = textures
+    level, size, offset = textures.astype(np.float64), s, s
+    while size % 2 == 0 and size > 1:
+        size //= 2  # each level averages 2x2 of the previous: the same as 2^l blocks of level 0
+        level = level.reshape(n, size, 2, size, 2, 3).mean(axis=(2, 4))
+        atlas[:, :size, offset:offset + size] = np.floor(level + 0.5).astype(np.uint8)
+        offset += size
+    return atlas
+
+
+def mip_levels(size: int) -> int:
+    """Number of levels `mip_atlas` stores for textures of side `size` (1 = level 0 only)."""
+    levels = 1
+    while size % 2 == 0 and size > 1:
+        size //= 2
+        levels += 1
+    return levels

@@ -1,7 +1,7 @@
 """`MazeBatch`: B mazes (one task each) stepped together and rendered with one kernel call.
 
 Same semantics as `Maze3DEnv` (rewards, target tour, collisions; see its docstring): the motion
-is the env's `step_pose`, the image the env's default renderer (`render_batch`, which
+is the env's `step_pose` (its compiled twin `motion_kernels.step_batch_k`), the image the env's default renderer (`render_batch`, which
 `render_frames` also calls), so B batched envs equal B single `Maze3DEnv` runs given the same
 tasks, start poses, tours and actions. Not a Gymnasium `VectorEnv`: no auto-reset; a finished
 tour stays finished until `new_tour` (the data generator starts a fresh tour in place).
@@ -23,17 +23,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from l2world.envs.errors import EnvError
-from l2world.envs.maze.dynamics import (
-    ACTIONS,
-    DynamicsConfig,
-    disc_hits_wall,
-    step_pose,
-)
-from l2world.envs.maze.render import render_batch, stack_task_arrays
+from l2world.envs.maze.dynamics import ACTIONS, DynamicsConfig, disc_hits_wall
+from l2world.envs.maze.motion_kernels import step_batch_k
+from l2world.envs.maze.render import prepare_batch, render_prepared, stack_task_arrays
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask
 from l2world.envs.maze.textures import make_textures
 
 Rng = np.random.Generator | Sequence[np.random.Generator]
+_TURNS = np.array([a[0] for a in ACTIONS], np.float64)
+_SPEEDS = np.array([a[1] for a in ACTIONS], np.float64)
 
 
 class MazeBatch:
@@ -41,7 +39,7 @@ class MazeBatch:
     `step(actions [B]) -> (frames, reward [B], terminated [B], info)`.
 
     `textures` defaults to the env's (`make_textures(96, 64)`); `goal_reward` and
-    `collision_penalty` as `Maze3DEnv`.
+    `collision_penalty` as `Maze3DEnv`; `texture_filter` as `render.render_batch`.
     """
 
     def __init__(
@@ -52,6 +50,7 @@ class MazeBatch:
         textures: np.ndarray | None = None,
         goal_reward: float = 1.0,
         collision_penalty: float = 0.1,
+        texture_filter: str = "mip",
     ) -> None:
         if not tasks:
             raise EnvError("tasks: need at least one MazeTask")
@@ -71,7 +70,11 @@ class MazeBatch:
             if used >= len(textures):
                 raise EnvError(f"task {t.task_id}: texture index {used} >= {len(textures)}")
         self._grids = [t.grid_array() for t in self.tasks]
-        self._arrays = stack_task_arrays(self.tasks)
+        self._arrays = a = stack_task_arrays(self.tasks)
+        self.texture_filter = texture_filter
+        self._render_args = prepare_batch(
+            a["grids"], a["wall_tex"], a["ground"], a["ceil"], a["cell_size"], a["ceil_h"],
+            a["cam_h"], a["fov"], a["obj_mask"], a["obj_rgb"], self.textures, texture_filter)
         # object cells [B][k] as tuples, for the goal test
         self._obj_cells = [[tuple(o[:2]) for o in t.objects] for t in self.tasks]
         self.poses = np.zeros((self.B, 3))
@@ -148,11 +151,11 @@ class MazeBatch:
             raise EnvError(f"actions: must be {self.B} ints in [0, {len(ACTIONS)}), "
                              f"got {actions!r}")
         impact = np.zeros(self.B)
-        for b, task in enumerate(self.tasks):
-            turn, speed = ACTIONS[int(actions[b])]
-            pose, impact[b] = step_pose(self._grids[b], task.cell_size, tuple(self.poses[b]),
-                                        turn, speed, self.dynamics)
-            self.poses[b] = pose
+        d = self.dynamics
+        # compiled `step_pose` over the batch (bit-identical, tests/envs/maze/test_motion_kernels.py)
+        step_batch_k(self._arrays["grids"], self._arrays["cell_size"], self.poses,
+                     _TURNS[actions], _SPEEDS[actions], float(d.dt), int(d.substeps),
+                     float(d.radius), impact)
         reward = -self.collision_penalty * impact
         targets = self.target_cells()
         for b, (cell, target) in enumerate(zip(map(tuple, self.cells()), targets)):
@@ -163,12 +166,7 @@ class MazeBatch:
         return self._render(), reward, terminated, self._info(impact > 0, impact)
 
     def _render(self) -> np.ndarray:
-        a = self._arrays
-        return render_batch(
-            a["grids"], a["wall_tex"], a["ground"], a["ceil"], a["cell_size"], a["ceil_h"],
-            a["cam_h"], a["fov"], a["obj_mask"], a["obj_rgb"], self.textures, self.poses,
-            self.resolution, self.resolution,
-        )
+        return render_prepared(self._render_args, self.poses, self.resolution, self.resolution)
 
     def _info(self, collided: np.ndarray, impact: np.ndarray) -> dict[str, np.ndarray]:
         return {
