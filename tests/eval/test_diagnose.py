@@ -131,6 +131,7 @@ def test_horizon_restart_covering_the_whole_context_loses_nothing(setup, tmp_pat
     assert abs(row["loss"]) < 1e-9 and row["full"] == pytest.approx(row["restarted"])
 
 
+@pytest.mark.slow
 def test_horizon_of_a_last_4_frames_model_is_flat_beyond_4(setup, tmp_path, monkeypatch):
     from l2world.train.run import load_run
 
@@ -140,7 +141,7 @@ def test_horizon_of_a_last_4_frames_model_is_flat_beyond_4(setup, tmp_path, monk
     monkeypatch.setattr(l2world.eval.evaluate, "load_run", patched)
     monkeypatch.setattr(l2world.eval.diagnose.common, "load_run", patched)
     cfg = HorizonConfig(windows=(1, 2, 4, 10, 100, 1000), stride=25)
-    r = _read(diagnose_horizon(setup["run"], setup["unseen"], tmp_path, cfg))
+    r = _read(diagnose_horizon(setup["run"], setup["seen"], tmp_path, cfg))
     assert r["windows"] == [1, 2, 4, 10, 100] and r["skipped_windows"] == [1000]
     assert r["config"]["t_min"] == 100
     loss = {row["w"]: row["loss"] for row in r["rows"]}
@@ -150,7 +151,7 @@ def test_horizon_of_a_last_4_frames_model_is_flat_beyond_4(setup, tmp_path, monk
     assert abs(loss[2]) > 1e-6
     # the real model, unlike it, gains from context beyond 4 frames (at least a little)
     monkeypatch.undo()
-    real = _read(diagnose_horizon(setup["run"], setup["unseen"], tmp_path / "real",
+    real = _read(diagnose_horizon(setup["run"], setup["seen"], tmp_path / "real",
                                   HorizonConfig(windows=(10,), stride=25)))
     assert abs(real["rows"][0]["loss"]) > 1e-9
 
@@ -251,6 +252,7 @@ def test_memory_map_picks_unseen_envs_with_enough_trajectories():
         pick_trajectories(envs, {7}, 4, 3, False)
 
 
+@pytest.mark.slow
 def test_memory_map_result(setup, tmp_path):
     cfg = MemoryConfig(n_envs=4, per_env=3, include_seen=True, max_points=20)
     r = _read(diagnose_memory(setup["run"], setup["seen"], tmp_path, cfg))
@@ -265,6 +267,7 @@ def test_memory_map_result(setup, tmp_path):
 
 # ---------------------------------------------------------------------------- checkpoints
 
+@pytest.mark.slow
 def test_checkpoints_are_the_snapshots_and_the_final_save(setup, tmp_path):
     have = run_checkpoints(setup["run"])
     assert list(have) == [2, 4, 6] and have[6].name == "step-0000006.pt"
@@ -308,6 +311,7 @@ def test_bme_matches_the_simulator_search(setup, tmp_path):
 
 # ------------------------------------------------------------------------ report and CLI
 
+@pytest.mark.slow
 def test_the_report_has_a_section_per_diagnostic_present(setup, tmp_path):
     res = tmp_path / "results"
     evaluate(setup["run"], setup["seen"], res, progress=False, horizons=(1,))

@@ -126,3 +126,48 @@ def test_the_train_command_of_a_raw_run_rebuilds_its_config(tmp_path):
     cmd = shlex.split(train_command(meta, run))
     assert cmd[cmd.index("--preset") + 1] == "tiny"
     assert _train_config(parser().parse_args(cmd[1:])).to_dict() == meta["run"]
+
+
+def _page_in_chromium(browser, tmp_path, text) -> tuple[str, int, int]:
+    """(the DOM of the page opened alone, images decoded, images on the page)."""
+    alone = tmp_path / "alone-diag" / "page.html"
+    alone.parent.mkdir()
+    alone.write_text(text.replace("</body>", IMAGE_CHECK + "</body>"))
+    dom = _chromium(browser, tmp_path, "--dump-dom", alone.as_uri())
+    check = re.search(r'<div id="image-check">(\d+)/(\d+)</div>', dom)
+    assert check, "the image check did not run"
+    return dom, int(check.group(1)), int(check.group(2))
+
+
+@pytest.mark.slow
+def test_the_page_in_chromium_shows_the_diagnostics_given(image_runs, tmp_path):
+    """Diagnostics of an image model (PSNR, frames through its VAE) in the results directory:
+    one section per diagnostic, every figure loads."""
+    from l2world.eval.diagnose.checkpoints import CheckpointsConfig, diagnose_checkpoints
+    from l2world.eval.diagnose.common import DiagnoseError
+    from l2world.eval.diagnose.bme import diagnose_bme
+    from l2world.eval.diagnose.horizon import HorizonConfig, diagnose_horizon
+    from l2world.eval.diagnose.memory import MemoryConfig, diagnose_memory
+    from l2world.eval.diagnose.predictive import PredictiveConfig, diagnose_predictive
+    from l2world.eval.diagnose.shuffle import ShuffleConfig, diagnose_shuffle
+    browser = _browser()
+    results = tmp_path / "results"
+    shutil.copytree(image_runs["results"], results)
+    run, ev, diag = image_runs["runs"][0], image_runs["data"]["eval"], results / "diag"
+    shuffle = read_json(diagnose_shuffle(run, ev, diag, ShuffleConfig((0.0, 0.5), (10, 20))))
+    assert shuffle["metric"] == "psnr"
+    assert all(r["loss"]["seen"]["mean"] == 0 for r in shuffle["rows"] if r["fraction"] == 0)
+    diagnose_horizon(run, ev, diag, HorizonConfig(windows=(1, 4, 16), stride=2))
+    pc = read_json(diagnose_predictive(run, ev, diag, PredictiveConfig((10,), 8, 16)))
+    assert pc["error_metric"] == "pixel_mse" and pc["n_sequences"] == 16
+    diagnose_memory(run, ev, diag, MemoryConfig(n_envs=2, per_env=3, include_seen=True))
+    diagnose_checkpoints(run, [ev], diag, CheckpointsConfig(contexts=(1, 10)))
+    with pytest.raises(DiagnoseError, match="cart-pole"):
+        diagnose_bme(run, ev, diag)
+    text = report([results], tmp_path / "report").with_suffix(".html").read_text()
+    dom, loaded, total = _page_in_chromium(browser, tmp_path, text)
+    assert loaded == total == 4 + 5  # the report's 4 and one figure per diagnostic
+    for what in ("shuffle", "horizon", "predictive-coding", "memory-map", "checkpoints"):
+        assert f'id="diagnostic-{what}"' in dom
+        assert f"l2world diagnose {what}" in dom or "Python API" in dom
+    assert 'id="diagnostic-bme"' not in dom
