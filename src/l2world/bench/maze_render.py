@@ -129,15 +129,19 @@ def bench_maze_render(
     seed: int = 0,
     xenoverse_frames: int = 200,
     xenoverse_tasks: int = 8,
+    texture_filters=("mip", "nearest"),
 ) -> dict:
     """Frames/s on one thread for each resolution: `frames` frames rendered as calls of `batch`
     mazes each (a new random maze and pose per frame), after one warm-up call. Returns a
-    JSON-serialisable dict. When ``xenoverse`` is importable, its renderer is timed too
+    JSON-serialisable dict. Each texture filter is timed (alternating, same frames):
+    `frames_per_s` is the default "mip", `nearest_frames_per_s` the unfiltered lookup and
+    `mip_cost` the time ratio mip / nearest. When ``xenoverse`` is importable, its renderer is timed too
     (`xenoverse_frames` frames per resolution on `xenoverse_tasks` 15x15 tasks, see
     `_bench_xenoverse`), and each resolution gets `xenoverse_frames_per_s` and `ratio` (ours /
     theirs); otherwise `"xenoverse"` is null."""
     rng = np.random.default_rng(seed)
     textures = rng.integers(0, 256, (n_textures, texture_size, texture_size, 3), dtype=np.uint8)
+    textures.setflags(write=False)  # as make_textures': the mip atlas is built once, cached
     calls = max(1, frames // batch)
     batches = [_random_batch(rng, batch, grid_size, n_textures) for _ in range(min(calls, 8))]
     threads = numba.get_num_threads()
@@ -147,18 +151,28 @@ def bench_maze_render(
         for res in resolutions:
             out = np.empty((batch, res, res, 3), np.uint8)
 
-            def run(a):
+            def run(a, mode):
                 render_batch(a["grids"], a["wall_tex"], a["ground"], a["ceil"], a["cell_size"],
                              a["ceil_h"], a["cam_h"], a["fov"], a["obj_mask"], a["obj_rgb"],
-                             textures, a["poses"], res, res, out=out)
+                             textures, a["poses"], res, res, out=out, texture_filter=mode)
 
-            run(batches[0])  # JIT warm-up (or cache load)
-            start = time.perf_counter()
-            for i in range(calls):
-                run(batches[i % len(batches)])
-            seconds = time.perf_counter() - start
-            results[str(res)] = {"frames_per_s": calls * batch / seconds, "ms_per_frame":
-                                 1e3 * seconds / (calls * batch)}
+            seconds = {}
+            for mode in texture_filters:
+                run(batches[0], mode)  # JIT warm-up (or cache load), atlas built
+                seconds[mode] = 0.0
+            for rep in range(2):  # the modes alternate, so a change of load hits both
+                for mode in texture_filters:
+                    start = time.perf_counter()
+                    for i in range(max(1, calls // 2)):
+                        run(batches[i % len(batches)], mode)
+                    seconds[mode] += time.perf_counter() - start
+            n = 2 * max(1, calls // 2) * batch
+            r = results[str(res)] = {
+                f"{mode}_frames_per_s" if mode != "mip" else "frames_per_s": n / sec
+                for mode, sec in seconds.items()}
+            r["ms_per_frame"] = 1e3 * seconds[texture_filters[0]] / n
+            if len(seconds) == 2:
+                r["mip_cost"] = seconds["mip"] / seconds["nearest"]  # time ratio
         xeno = None
         if importlib.util.find_spec("xenoverse") is not None:
             xeno = _bench_xenoverse(resolutions, xenoverse_frames, grid_size, xenoverse_tasks, seed)

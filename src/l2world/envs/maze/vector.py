@@ -75,8 +75,15 @@ class MazeBatch:
         self._render_args = prepare_batch(
             a["grids"], a["wall_tex"], a["ground"], a["ceil"], a["cell_size"], a["ceil_h"],
             a["cam_h"], a["fov"], a["obj_mask"], a["obj_rgb"], self.textures, texture_filter)
-        # object cells [B][k] as tuples, for the goal test
+        # object cells [B][k] as tuples, and as an array [B, K, 2] for the goal test
         self._obj_cells = [[tuple(o[:2]) for o in t.objects] for t in self.tasks]
+        K = max(len(c) for c in self._obj_cells)
+        self._obj_arr = np.zeros((self.B, K, 2), np.int64)
+        for b, c in enumerate(self._obj_cells):
+            self._obj_arr[b, :len(c)] = c
+        self._tour_arr = np.zeros((self.B, K), np.int64)  # self.tours as an array
+        self._tour_len = np.zeros(self.B, np.int64)
+        self._rows = np.arange(self.B)
         self.poses = np.zeros((self.B, 3))
         self.tours: list[list[int]] = [[] for _ in range(self.B)]
         self.target_index = np.zeros(self.B, np.int64)
@@ -123,12 +130,15 @@ class MazeBatch:
         rngs = self._rngs(rng, None)
         for b in np.flatnonzero(mask):
             self.tours[b] = [int(i) for i in rngs[b].permutation(len(self.tasks[b].objects))]
+            self._tour_arr[b, :len(self.tours[b])] = self.tours[b]
+            self._tour_len[b] = len(self.tours[b])
             self.target_index[b] = 0
 
     def current_targets(self) -> np.ndarray:
         """int64 [B]: index into `task.objects` of each current target, -1 once a tour is done."""
-        return np.array([tour[i] if i < len(tour) else -1
-                         for tour, i in zip(self.tours, self.target_index)], np.int64)
+        last = self._tour_arr.shape[1] - 1
+        k = self._tour_arr[self._rows, np.minimum(self.target_index, last)]
+        return np.where(self.target_index < self._tour_len, k, -1)
 
     def target_cells(self) -> list[tuple[int, int] | None]:
         """(row, col) of each current target, None once a tour is done."""
@@ -136,8 +146,9 @@ class MazeBatch:
                                                                  self._obj_cells)]
 
     def cells(self) -> np.ndarray:
-        return np.array([t.cell_of(p[0], p[1]) for t, p in zip(self.tasks, self.poses)],
-                        np.int64).reshape(self.B, 2)
+        """int64 [B, 2]: (row, col) of each agent's cell, as `MazeTask.cell_of`."""
+        cs = self._arrays["cell_size"][:, None]
+        return np.floor(self.poses[:, [1, 0]] / cs).astype(np.int64)
 
     def step(
         self, actions: np.ndarray
@@ -157,12 +168,11 @@ class MazeBatch:
                      _TURNS[actions], _SPEEDS[actions], float(d.dt), int(d.substeps),
                      float(d.radius), impact)
         reward = -self.collision_penalty * impact
-        targets = self.target_cells()
-        for b, (cell, target) in enumerate(zip(map(tuple, self.cells()), targets)):
-            if target is not None and cell == target:
-                reward[b] += self.goal_reward
-                self.target_index[b] += 1
-        terminated = self.target_index >= np.array([len(t) for t in self.tours])
+        k = self.current_targets()
+        hit = (k >= 0) & (self.cells() == self._obj_arr[self._rows, np.maximum(k, 0)]).all(1)
+        reward[hit] += self.goal_reward
+        self.target_index[hit] += 1
+        terminated = self.target_index >= self._tour_len
         return self._render(), reward, terminated, self._info(impact > 0, impact)
 
     def _render(self) -> np.ndarray:
