@@ -425,11 +425,10 @@ def _train_in_processes(plan: dict, todo: list[str], runs: dict, on_step=None) -
 
 
 def log_bins(T: int) -> np.ndarray:
-    """Edges over context length t in [0, T): 0, 1, 2, 4, ..., T."""
-    e = [0, 1]
-    while e[-1] < T:
-        e.append(min(2 * e[-1], T))
-    return np.array(e)
+    """Edges over context length t in [0, T): 0, 1, 2, 4, ..., T (``eval.stats.log_bins``,
+    one octave per bin, with the t = 0 bin)."""
+    from l2world.eval.stats import log_bins as bins
+    return bins(T - 1, per_octave=1, start=0)
 
 
 def prefix_counts(states, actions, S: int, A: int) -> np.ndarray:
@@ -534,13 +533,15 @@ def verdict(distance: dict) -> str:
 
 
 def summarise(curves: dict) -> dict:
-    """Mean and 95% CI half-width over envs of each binned curve."""
+    """Mean and 95% CI half-width (t-interval, ``eval.stats``) over envs of each binned
+    curve."""
+    from l2world.eval.stats import mean_ci_along
     out = {}
     for k, d in curves.items():
         for sp, c in d.items():
             if len(c):
-                half = 1.96 * c.std(0, ddof=1) / np.sqrt(len(c)) if len(c) > 1 else 0 * c[0]
-                out.setdefault(k, {})[sp] = {"mean": c.mean(0).tolist(), "ci": half.tolist()}
+                mean, half = mean_ci_along(c, 0)
+                out.setdefault(k, {})[sp] = {"mean": mean.tolist(), "ci": half.tolist()}
     return out
 
 

@@ -22,13 +22,13 @@ VERDICTS = ("ER", "EL", "no ICL")
 
 def seed_interval(x) -> list[float] | None:
     """95% t-interval of the mean of x [n] over seeds, or None for n < 2."""
-    from scipy import stats                 # here: keeps `l2world --help` fast
+    from l2world.eval.stats import mean_ci  # here: scipy; keeps `l2world --help` fast
 
     x = np.asarray(x, dtype=float)
     if len(x) < 2:
         return None
-    half = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
-    return [float(x.mean() - half), float(x.mean() + half)]
+    mean, half = mean_ci(x)
+    return [mean - half, mean + half]
 
 
 def over_seeds(summary: dict) -> dict:

@@ -181,9 +181,8 @@ def run_family(spec: FamilySpec, eps: float, cfg: BoundsConfig) -> FamilyRun:
 
 def _mean_ci(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and 95 % t-interval half-width over axis 1 of [U, R, nT] -> [U, nT] each."""
-    from scipy import stats                 # here: keeps `l2world --help` fast
-    half = stats.t.ppf(0.975, x.shape[1] - 1) * x.std(1, ddof=1) / np.sqrt(x.shape[1])
-    return x.mean(1), half
+    from l2world.eval.stats import mean_ci_along  # here: scipy; keeps `l2world --help` fast
+    return mean_ci_along(x, 1)
 
 
 def _bound_of(run: FamilyRun, split: str, model: str) -> np.ndarray:
