@@ -17,8 +17,9 @@ Behaviour: per trajectory eps ~ U[0.05, 0.95]; each step the oracle's action
 ``rng.random()`` every step, one ``rng.integers(3)`` only then, as the maze behaviour policy).
 The agent starts at a random free pose; its goal is, with probability 1/2, one of the env's boxes
 (reached at MiniWorld's own ``near`` distance), else a random point 0.6 m from the walls
-(reached within 0.3 m); a reached goal, or one not reached within GOAL_BUDGET steps, is followed
-at once by a new one, so no trajectory ends early. Trajectory ``i`` belongs to env ``i % E`` and
+(reached within 0.3 m); a reached goal, or one not reached within its budget (GOAL_BUDGET: 3x
+the planned path's forward steps + 60), is followed at once by a new one, so no trajectory ends
+early; the goal still open at the end counts neither way. Trajectory ``i`` belongs to env ``i % E`` and
 draws all its randomness from ``SeedSequence(seed, spawn_key=(1, set, i))``.
 """
 
@@ -36,12 +37,14 @@ from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dat
                                  write_json_atomic)
 from l2world.data.pool import write_shards
 from l2world.data.spec import DataSpec
-from l2world.envs.miniworld.env import (FORWARD, N_ACTIONS, VARIANTS, MiniWorldTask, layout_seed,
+from l2world.envs.miniworld.env import (FORWARD, FORWARD_STEP, N_ACTIONS, VARIANTS, MiniWorldTask, layout_seed,
                                         name_key, open_task, place_agent, pose, variant_of_index)
 from l2world.envs.miniworld.oracle import Oracle, RoomGraph, goal_radius
 
 NOISE_RANGE = (0.05, 0.95)
-GOAL_BUDGET = 800  # steps before an unreached goal is given up (counted as a failure)
+# an unreached goal is given up (a failure) after 3x the forward steps of the oracle's planned
+# path from where the goal was set, plus 60 (turns): the noise-free oracle needs ~1.2x
+GOAL_BUDGET = (3.0, 60)
 EVAL_TRAJ = 32  # trajectories of an eval set
 TRAIN_ENVS_CHECKED = 1024  # training-stream envs every unseen set is checked against, at least
 SHARD_FRAMES = 8192  # frames per shard (at least one trajectory): 25 MB at 32x32
@@ -141,6 +144,7 @@ def rollout(task: MiniWorldTask, rng: np.random.Generator, traj_len: int, resolu
     oracle = Oracle(graph, rng)
     goal, radius = _new_goal(env, graph, rng)
     oracle.set_goal(goal)
+    budget = _budget(oracle, pose(env))
     out = {"frames": np.empty((traj_len, resolution, resolution, 3), np.uint8),
            "action": np.empty(traj_len, np.uint8), "reward": np.zeros(traj_len, np.float32),
            "pose": np.empty((traj_len, 3), np.float64), "goal": np.empty((traj_len, 2), np.float32),
@@ -160,16 +164,21 @@ def rollout(task: MiniWorldTask, rng: np.random.Generator, traj_len: int, resolu
         on_goal += 1
         if np.linalg.norm(there[:2] - goal) < radius:
             out["reward"][t], reached = 1.0, reached + 1
-        elif on_goal >= GOAL_BUDGET:
+        elif on_goal >= budget:
             failed += 1
         else:
             continue
         goal, radius = _new_goal(env, graph, rng)
         oracle.set_goal(goal)
-        on_goal = 0
+        budget, on_goal = _budget(oracle, there), 0
     out.update(noise=np.float32(noise), goals_reached=np.int32(reached),
                goals_failed=np.int32(failed))
     return out
+
+
+def _budget(oracle: Oracle, here: np.ndarray) -> int:
+    factor, turns = GOAL_BUDGET
+    return int(math.ceil(factor * oracle.cost_to_goal(here[:2]) / FORWARD_STEP)) + turns
 
 
 def trajectory_rng(name: str, seed: int, i: int) -> np.random.Generator:
@@ -234,7 +243,8 @@ def generate_miniworld(name: str, out: str | Path, seed: int = 0, resolution: in
               "traj_len": spec.traj_len, "n_envs": spec.n_envs,
               "traj_per_env": spec.traj_per_env, "n_trajectories": n_traj,
               "n_frames": n_traj * spec.traj_len, "noise_range": list(NOISE_RANGE),
-              "goal_budget": GOAL_BUDGET, "variants": {k: [v[0], v[1]] for k, v in
+              "goal_budget": {"path_factor": GOAL_BUDGET[0], "plus_steps": GOAL_BUDGET[1]},
+              "variants": {k: [v[0], v[1]] for k, v in
                                                        VARIANTS.items()},
               "miniworld_version": getattr(miniworld, "__version__", None)}
     write_json_atomic(root / "manifest.json", {

@@ -37,14 +37,14 @@ from l2world.errors import L2WorldError
 class TransferConfig:
     fractions: tuple[float, ...] = (0.1, 0.3, 1.0)  # of the training set's trajectories
     vae_preset: str = "cpu32"  # train-vae preset for the optimisation (architecture: maze run's)
-    vae_steps: int = 1500  # train-vae steps on the new domain
-    steps: int = 300  # optimizer steps of every world-model run, pre-trained and scratch alike
-    batch_size: int = 8
+    vae_steps: int = 800  # train-vae steps on the new domain
+    steps: int = 200  # optimizer steps of every world-model run, pre-trained and scratch alike
+    batch_size: int = 4
     lr: float = 1e-3
     lr_final: float = 1e-4
     warmup_steps: int = 30
     seed: int = 0  # optim.seed of every run (init of the scratch runs and the new encoder)
-    contexts: tuple[int, ...] = (1, 10, 100, 1000)  # evaluate: fork points T (k > 1)
+    contexts: tuple[int, ...] = (1, 10, 100)  # evaluate: fork points T (k > 1)
     horizons: tuple[int, ...] = (1, 2, 4, 8)  # evaluate: k
     early_t: int = 10  # summary: "early" = one-step PSNR at t <= early_t
     threads: int = 1  # torch threads (1: the fastest on this busy 2-core machine)

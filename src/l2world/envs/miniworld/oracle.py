@@ -9,8 +9,10 @@ see each other (the rooms are convex), so the graph links them all, with Euclide
 of its room that minimises (distance to it + its distance to the goal), moves on to that
 waypoint's successor once within ``REACH`` m (near a portal's waypoint, the waypoint on
 its far side is a candidate too), and turns until it faces its target within half
-a turn step, else steps forward. A forward step that did not move the agent (an object in the
-way) starts an escape: 2-6 turns to a random side, then 3 forward steps.
+a turn step, else steps forward. Where the straight way to the target would touch a movable
+object (boxes, balls: the graph knows walls only), it heads for a point beside the object
+first. A forward step that still did not move the agent starts an escape: 2-6 turns to a random
+side, then 3 forward steps.
 The maze oracle (envs/maze/oracle.py) plans on an occupancy grid instead; the two share only
 the idea and the noise model (data/miniworld.py).
 """
@@ -37,7 +39,13 @@ class RoomGraph:
     ``nodes`` float [M, 2] (x, z), ``node_room`` int [M], ``edges[m]``: [(m', cost), ...]."""
 
     def __init__(self, env):
-        rooms = env.unwrapped.rooms
+        u = env.unwrapped
+        rooms = u.rooms
+        # movable objects (boxes, balls, keys) stand on the floor and block the agent; static
+        # ones hang on walls (pictures) or stand outside (WallGap's building)
+        self.obstacles = [(e.pos[[0, 2]].astype(float), float(e.radius)) for e in u.entities
+                          if e is not u.agent and not e.is_static]
+        self.agent_radius = float(u.agent.radius)
         self.outlines = [np.asarray(r.outline, float)[:, [0, 2]] for r in rooms]
         self.normals = [self._inward(o) for o in self.outlines]
         self.areas = np.array([_area(o) for o in self.outlines])
@@ -158,8 +166,50 @@ class Oracle:
         self.goal = np.asarray(goal, float)
         self.dist, self.succ = self.graph.distances_to(self.goal)
 
+    def cost_to_goal(self, p: np.ndarray) -> float:
+        """Length (m) of the planned path from position ``p`` [2] to the goal."""
+        return self._best(p)[1]
+
     def target(self, p: np.ndarray) -> np.ndarray:
         """The waypoint (or the goal) to head for from position ``p`` [2]."""
+        g, best = self.graph, self._best(p)[0]
+        while best >= 0 and np.linalg.norm(g.nodes[best] - p) < REACH:
+            best = int(self.succ[best])
+        return self._around(p, self.goal if best < 0 else g.nodes[best])
+
+    def _around(self, p: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``target``, or a point beside the nearest object that the straight way to it would
+        touch (the room graph knows walls only)."""
+        g = self.graph
+        d = target - p
+        length = float(np.linalg.norm(d))
+        if length < 1e-9:
+            return target
+        u = d / length
+        hit = None
+        for c, r in g.obstacles:
+            if np.linalg.norm(c - target) < 1e-6:
+                continue  # the goal box itself
+            along = float(np.dot(c - p, u))
+            clear = r + g.agent_radius + 0.1
+            off = c - p - along * u
+            if 0 < along < length and np.linalg.norm(off) < clear:
+                if hit is None or along < hit[0]:
+                    hit = (along, c, off, clear)
+        if hit is None:
+            return target
+        _, c, off, clear = hit
+        n = np.array([-u[1], u[0]])
+        side = -np.sign(np.dot(off, n)) or 1.0  # pass on the side the way already leans to
+        room = g.room_of(p)
+        for s in (side, -side):
+            q = c + s * n * (clear + 0.2)
+            if g.outside(q)[room] < -g.agent_radius:
+                return q
+        return target
+
+    def _best(self, p: np.ndarray) -> tuple[int, float]:
+        """(the node to head for, -1: the goal itself; path length through it)."""
         g = self.graph
         room = g.room_of(p)
         ids = np.flatnonzero(g.node_room == room)
@@ -174,9 +224,7 @@ class Oracle:
             c = float(np.linalg.norm(g.nodes[m] - p)) + self.dist[m]
             if c < cost:
                 best, cost = int(m), c
-        while best >= 0 and np.linalg.norm(g.nodes[best] - p) < REACH:
-            best = int(self.succ[best])
-        return self.goal if best < 0 else g.nodes[best]
+        return best, cost
 
     def act(self, pose: np.ndarray) -> int:
         if self.goal is None:
