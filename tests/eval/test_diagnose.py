@@ -342,3 +342,17 @@ def test_cli_diagnose_writes_results_and_figures_and_rejects_bad_input(setup, tm
     assert main(["diagnose", "horizon", *args, "--windows", "500"]) == 2
     assert "none fits" in capsys.readouterr().err
     assert main(["diagnose", "checkpoints", *args, "--steps", "3"]) == 2
+
+
+# ------------------------------------------------------------ one statistics module
+
+def test_stats_many_curves_at_once_equal_one_at_a_time_and_the_theory_bins():
+    from l2world.eval.stats import log_bins, mean_ci, mean_ci_along
+    from l2world.theory.mode import log_bins as theory_bins
+    x = np.random.default_rng(1).normal(size=(5, 7))
+    mean, half = mean_ci_along(x, 0)
+    for j in range(7):
+        assert (mean[j], half[j]) == pytest.approx(mean_ci(x[:, j]))
+    assert (mean_ci_along(x[:1], 0)[1] == 0).all()
+    assert theory_bins(32).tolist() == [0, 1, 2, 4, 8, 16, 32] == log_bins(31, 1, 0).tolist()
+    assert theory_bins(100).tolist() == [0, 1, 2, 4, 8, 16, 32, 64, 100]
