@@ -5,8 +5,8 @@ of the *same* `MazeTask`s, labelled as such wherever it is used): the agent stan
 of the grid, faces one of 4 headings and takes one of 3 discrete actions (forward, turn left,
 turn right); it sees a `window x window` patch of cells ahead of it, rotated so that its
 heading points up, each cell drawn as a `cell_px x cell_px` square of its texture's mean colour
-(walls: the wall's texture; floor: the ground texture; objects: the object colour blended over
-the floor). A map is easy to build from such a context, which is the point: a model that learns
+(walls: all in the colour of the maze's border wall; floor: the ground texture; objects: the
+object colour blended over the floor). A map is easy to build from such a context, which is the point: a model that learns
 in context must recall the cells that come into view from earlier visits, and nothing else
 predicts them. Why this rung exists: docs/results.md, "Maze: the top-down rung".
 
@@ -78,19 +78,15 @@ class TopDownView:
         n = grid.shape[0]
         self.pad = window
         floor = _patch(textures[task.ground_texture], cell_px)
+        # every wall (and the world past the border) in the border's colour: a frame then holds
+        # a map (the wall layout, the objects) plus two colours per maze, which a 128-d latent
+        # carries; per-cell wall colours (64 random colours a frame) were beyond the cpu32
+        # VAE (18.9 dB after 1500 steps, cells blurred together)
         border = _patch(textures[task.wall_texture[0][0]], cell_px)
         m = n + 2 * self.pad
         cells = np.broadcast_to(border, (m, m, cell_px, cell_px, 3)).copy()
-        wall_patch = {}
-        for r in range(n):
-            for c in range(n):
-                if grid[r, c]:
-                    t = task.wall_texture[r][c]
-                    if t not in wall_patch:
-                        wall_patch[t] = _patch(textures[t], cell_px)
-                    cells[r + self.pad, c + self.pad] = wall_patch[t]
-                else:
-                    cells[r + self.pad, c + self.pad] = floor
+        free = np.argwhere(grid == 0)
+        cells[free[:, 0] + self.pad, free[:, 1] + self.pad] = floor
         for r, c, *rgb in task.objects:
             cells[r + self.pad, c + self.pad] = ((1 - OBJECT_ALPHA) * floor
                                                  + OBJECT_ALPHA * np.array(rgb, np.float64))
