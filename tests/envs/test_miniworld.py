@@ -91,3 +91,16 @@ def test_noise_makes_the_oracle_worse():
     clean = rollout(task, np.random.default_rng(0), n, 32, noise=0.0)
     noisy = rollout(task, np.random.default_rng(0), n, 32, noise=0.95)
     assert int(noisy["goals_reached"]) < int(clean["goals_reached"])
+
+
+def test_a_missing_extra_is_one_line_naming_it(monkeypatch, tmp_path, capsys):
+    import sys
+    from l2world.cli import main
+    from l2world.envs.miniworld import MiniWorldMissing
+    monkeypatch.setitem(sys.modules, "pyglet", None)  # import pyglet -> ImportError
+    with pytest.raises(MiniWorldMissing, match=r"pip install -e \.\[miniworld\]"):
+        load_miniworld()
+    assert main(["generate", "miniworld", "--envs", "1", "--traj-len", "4", "--frames", "4",
+                 "--out", str(tmp_path / "x"), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip() == ("l2world generate: error: the miniworld domain "
+                                               "needs the extra: pip install -e .[miniworld]")

@@ -221,10 +221,10 @@ def generate_miniworld(name: str, out: str | Path, seed: int = 0, resolution: in
     shard_traj = max(1, shard_frames // spec.traj_len)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "miniworld",
                "name": name, "seed": seed, "resolution": resolution, "shard_traj": shard_traj}
+    from l2world.envs.miniworld import load_miniworld
+    miniworld = load_miniworld()  # before anything is written: a missing extra leaves no trace
     if begin_dataset(root, request):
         return root
-    from l2world.envs.miniworld import load_miniworld
-    miniworld = load_miniworld()
     tasks = [make_task(seed, spec.stream, e) for e in range(spec.n_envs)]
     write_json_atomic(root / "tasks.json", {"stream": spec.stream, "tasks": [
         {"index": e, **t.to_dict()} for e, t in enumerate(tasks)]})
