@@ -125,12 +125,16 @@ def test_stored_frames_equal_a_fresh_render_of_their_pose(tiny):
     from l2world.envs.maze.render import render_frames
     from l2world.envs.maze.textures import make_textures
     ds, tasks, textures = ShardedDataset(tiny), _tasks(tiny), make_textures(96, 64)
+    mode = ds.manifest["config"]["texture_filter"]
+    assert mode == "mip"  # the default
     for i in range(len(ds)):
         w = ds.window(i, keys=["frames", "pose", "env_index"])
-        fresh = render_frames(tasks[int(w["env_index"])], textures, w["pose"], 32)
+        fresh = render_frames(tasks[int(w["env_index"])], textures, w["pose"], 32, mode)
         np.testing.assert_array_equal(fresh, w["frames"])
     wrong = render_frames(tasks[(int(w["env_index"]) + 1) % 4], textures, w["pose"], 32)
     assert not np.array_equal(wrong, w["frames"])  # the check can tell mazes apart
+    other = render_frames(tasks[int(w["env_index"])], textures, w["pose"], 32, "nearest")
+    assert not np.array_equal(other, w["frames"])  # ... and texture filters
 
 
 @pytest.mark.slow  # regenerates the set (a spawned pool / another shard size)

@@ -185,7 +185,7 @@ def bench_maze_render(
     return {
         "renderer": "l2world.envs.maze.render",
         "threads": 1,
-        "frames": calls * batch,
+        "frames": 2 * max(1, calls // 2) * batch,  # per filter and resolution
         "batch": batch,
         "grid_size": grid_size,
         "texture_size": texture_size,

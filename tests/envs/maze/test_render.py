@@ -210,23 +210,26 @@ def test_bench_renders_whole_batches_from_free_cells_and_restores_threads(monkey
     seen = []
     real = maze_render.render_batch
 
-    def spy(grids, *args, out=None):
+    def spy(grids, *args, out=None, texture_filter="mip"):
         poses, res = args[10], args[11]
-        seen.append((len(grids), res, numba.get_num_threads()))
+        seen.append((len(grids), res, numba.get_num_threads(), texture_filter))
         cell = args[3]
         col, row = (poses[:, :2] / cell[:, None]).T.astype(int)
         assert (grids[np.arange(len(grids)), row, col] == 0).all()
-        return real(grids, *args, out=out)
+        return real(grids, *args, out=out, texture_filter=texture_filter)
 
     monkeypatch.setattr(maze_render, "render_batch", spy)
     threads = numba.get_num_threads()
     out = maze_render.bench_maze_render(resolutions=(40, 32), frames=10, batch=4, grid_size=9)
     assert out["frames"] == 8 and out["batch"] == 4 and out["xenoverse"] is None
     assert list(out["resolutions"]) == ["40", "32"]
-    assert seen == [(4, 40, 1)] * 3 + [(4, 32, 1)] * 3  # one warm-up + 2 timed calls each
+    # per resolution: a warm-up per filter, then the filters alternate, 2 x 1 timed calls each
+    assert seen == [(4, res, 1, mode) for res in (40, 32)
+                    for mode in ("mip", "nearest") + ("mip", "nearest") * 2]
     assert numba.get_num_threads() == threads
     for r in out["resolutions"].values():
         assert r["ms_per_frame"] * r["frames_per_s"] == pytest.approx(1e3)
+        assert r["mip_cost"] == pytest.approx(r["nearest_frames_per_s"] / r["frames_per_s"])
     json.dumps(out)
 
 

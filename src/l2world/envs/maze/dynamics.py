@@ -3,6 +3,9 @@
 paper: 17 discrete actions, collisions penalised in proportion to speed; Xenoverse ships a
 16-action table and a soft push-back. Here: the table below (Xenoverse's 16 plus "stop"), and a
 hard constraint -- the disc never overlaps a wall cell, so the agent never enters one.
+This file is the readable reference; `motion_kernels.py` holds its compiled, batched twin
+(bit-identical, tests/envs/maze/test_motion_kernels.py), which `MazeBatch` and the data
+generator use.
 """
 
 from __future__ import annotations

@@ -6,6 +6,8 @@ sqrt(2) per diagonal move, diagonals only where both cells they pass between are
 cutting of wall corners); each of the 17 actions is simulated one step ahead with the env's own
 `step_pose`, and the action with the lowest (distance to the waypoint + heading error) wins;
 an action that would touch a wall is taken only if every action would.
+`OracleAgent` is the readable reference; `BatchOracle` runs the same choice for B mazes in a
+compiled kernel (`motion_kernels.oracle_batch_k`, same actions), as the data generator does.
 """
 
 from __future__ import annotations
