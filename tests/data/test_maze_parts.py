@@ -89,9 +89,18 @@ def test_texture_filter_is_recorded_and_resume_in_the_other_mode_refused(tmp_pat
     root = generate_maze("cpu-few-s", tmp_path / "n", texture_filter="nearest", **TINY)
     ds = ShardedDataset(root)
     assert ds.manifest["config"]["texture_filter"] == "nearest"
-    assert json.loads((root / "dataset.json").read_text())["texture_filter"] == "nearest"
+    # nearest is recorded in the request by absence, as in sets from before the option
+    assert "texture_filter" not in json.loads((root / "dataset.json").read_text())
     (root / "manifest.json").unlink()  # as if killed before the end
     with pytest.raises(DatasetError, match="texture_filter"):
         generate_maze("cpu-few-s", root, **TINY)  # default: mip
+    generate_maze("cpu-few-s", root, texture_filter="nearest", **TINY)  # resumes
+    assert (root / "manifest.json").exists()
+    mip = generate_maze("cpu-few-s", tmp_path / "m", **{**TINY, "scale": 0.001})
+    assert json.loads((mip / "dataset.json").read_text())["texture_filter"] == "mip"
+    shutil.rmtree(mip / "shard-00000")
+    (mip / "manifest.json").unlink()
+    with pytest.raises(DatasetError, match="texture_filter"):
+        generate_maze("cpu-few-s", mip, texture_filter="nearest", **{**TINY, "scale": 0.001})
     with pytest.raises(DatasetError, match="--texture-filter"):
         generate_maze("cpu-few-s", tmp_path / "x", texture_filter="linear", **TINY)

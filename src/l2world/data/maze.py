@@ -142,8 +142,9 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                                                                  shard_traj)), part)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
                "seed": seed, "scale": scale, "resolution": resolution, "shard_traj": shard_traj,
-               "env_set": spec.env_source, "maze_size": spec.maze_size,
-               "texture_filter": texture_filter}
+               "env_set": spec.env_source, "maze_size": spec.maze_size}
+    if texture_filter != "nearest":  # absent = nearest: sets from before the option resume
+        request["texture_filter"] = texture_filter
     if begin_dataset(root, request, mine) or (part and (root / part_file(part)).exists()):
         return root
 
