@@ -49,6 +49,13 @@ def test_ddim_with_the_true_noise_recovers_the_data():
         torch.testing.assert_close(d.ddim(eps_fn, noise, n), x0, atol=1e-4, rtol=1e-4)
 
 
+def test_ddim_clip_bounds_every_estimate_of_x0():
+    d, noise = Diffusion(1000), torch.randn(3, 5)
+    wild = lambda x, tau: torch.full_like(x, 50.0)  # noqa: E731  (a diverging denoiser)
+    assert d.ddim(wild, noise, 5).abs().max() > 100
+    assert d.ddim(wild, noise, 5, clip=3.0).abs().max() <= 3.0
+
+
 def test_the_window_forgets_frame_t_minus_5():
     m = tiny_model(randomise=True)
     xs = steps(T=8)
@@ -83,10 +90,13 @@ def test_ema_update_at_the_first_segment_of_each_step():
     with torch.no_grad():
         for p in m.net.parameters():
             p.add_(1.0)
-    before = [e.clone() for e in m.ema.parameters()]
-    _, _, state = m.loss(batch, None)
-    for b, e, p in zip(before, m.ema.parameters(), m.net.parameters()):
-        torch.testing.assert_close(e, 0.9 * b + 0.1 * p)
+    for n, d in ((0, 0.1), (5, 0.4), (100, 0.9)):  # warm-up, then ema_decay = 0.9
+        m.ema_updates.fill_(n)
+        before = [e.clone() for e in m.ema.parameters()]
+        _, _, state = m.loss(batch, None)
+        for b, e, p in zip(before, m.ema.parameters(), m.net.parameters()):
+            torch.testing.assert_close(e, d * b + (1 - d) * p)
+        assert int(m.ema_updates) == n + 1
     after = [e.clone() for e in m.ema.parameters()]
     m.loss(batch, state)  # a later segment of the same step: no update
     assert all(torch.equal(a, e) for a, e in zip(after, m.ema.parameters()))
@@ -137,7 +147,8 @@ def test_diffusion_loss_falls_on_a_toy_set():
 
 @pytest.mark.parametrize("bad, match", [
     (dict(dit_width=15), "divisible"), (dict(sample_steps=2000), "sample_steps"),
-    (dict(ema_decay=1.0), "ema_decay"), (dict(context_frames=0), "context_frames")])
+    (dict(ema_decay=1.0), "ema_decay"), (dict(context_frames=0), "context_frames"),
+    (dict(x0_clip=-1.0), "x0_clip")])
 def test_bad_config_is_a_model_error(bad, match):
     with pytest.raises(ModelError, match=match):
         NWMConfig(**{**TINY, **bad})

@@ -110,8 +110,11 @@ class Diffusion:
         a = self.abar.to(x0.device)[tau].view(-1, *[1] * (x0.ndim - 1))
         return a.sqrt() * x0 + (1 - a).sqrt() * eps
 
-    def ddim(self, eps_fn, noise: torch.Tensor, sample_steps: int) -> torch.Tensor:
-        """x_0 from x_T = ``noise`` by deterministic DDIM; eps_fn(x_tau, tau [B]) -> eps_hat."""
+    def ddim(self, eps_fn, noise: torch.Tensor, sample_steps: int, clip: float = 0.0
+             ) -> torch.Tensor:
+        """x_0 from x_T = ``noise`` by deterministic DDIM; eps_fn(x_tau, tau [B]) -> eps_hat.
+        ``clip`` > 0 clamps every step's estimate of x_0 to [-clip, clip] (ADM/DiT's
+        ``clip_denoised``; 1 / sqrt(abar) amplifies eps errors up to 156x at tau = 999)."""
         abar = self.abar.to(noise.device)
         taus = torch.linspace(self.steps - 1, 0, sample_steps).round().long().tolist()
         x = noise
@@ -120,5 +123,7 @@ class Diffusion:
             a_prev = abar[taus[i + 1]] if i + 1 < len(taus) else torch.ones_like(a)
             eps = eps_fn(x, torch.full((len(x),), tau, device=x.device, dtype=torch.long))
             x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
+            if clip > 0:
+                x0 = x0.clamp(-clip, clip)
             x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
         return x

@@ -19,8 +19,10 @@ Rollouts feed back the model's own samples (``as_input``).
 
 EMA: ``ema`` is a copy of the denoiser updated at the start of each optimizer step (the first
 segment's ``loss`` in training mode) from the weights the previous step left, because the
-trainer has no after-step hook; so it lags the weights by one step. It is a buffer-like part of
-the state dict (no gradients), so checkpoints and resume carry it.
+trainer has no after-step hook; so it lags the weights by one step. Its decay warms up,
+min(ema_decay, (1 + n) / (10 + n)) after n updates (DiT: a fixed 0.9999 over 400K steps; a CPU
+run of 300 steps measured 17x worse with a fixed 0.99, docs/baselines.md). The EMA
+weights and the update count are in the state dict (no gradients), so checkpoints carry them.
 
 paper: NWM's own pretrained encoders (the SD-VAE latents of NWM), with only the diffusion layers
 re-trained; here: our VAE's latents, because NWM's pretrained weights cannot be downloaded on
@@ -56,6 +58,9 @@ class NWMConfig:
     sample_steps: int = 50  # DDIM steps at evaluation
     ema_decay: float = 0.9999  # EMA of the weights, used for evaluation
     sample_seed: int = 0  # seed of the sampling noise (the same for every step)
+    # |x_0| bound of every DDIM step's estimate, in model units (normalised states, latents);
+    # 0 = off. Measured: without it 1.8 % of cart-pole predictions diverged (docs/baselines.md)
+    x0_clip: float = 10.0
 
     def __post_init__(self):
         for k in ("dit_width", "dit_depth", "dit_heads", "dit_tokens", "context_frames",
@@ -68,6 +73,8 @@ class NWMConfig:
         if self.sample_steps > self.diffusion_steps:
             raise ModelError(f"model.sample_steps={self.sample_steps} exceeds "
                              f"model.diffusion_steps={self.diffusion_steps}")
+        if self.x0_clip < 0:
+            raise ModelError(f"model.x0_clip must be >= 0, got {self.x0_clip}")
         if not 0 <= self.ema_decay < 1:
             raise ModelError(f"model.ema_decay must be in [0, 1), got {self.ema_decay}")
 
@@ -112,13 +119,21 @@ class NWMWorldModel(BaselineIO, WorldModel):
                              f"observation size {O} of {spec.obs_key}")
         self.net = Denoiser(cfg, O, spec.n_actions)
         self.ema = copy.deepcopy(self.net).requires_grad_(False)
+        self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         self.diffusion = Diffusion(cfg.diffusion_steps)
+
+    def ema_decay_now(self) -> float:
+        """min(ema_decay, (1 + n) / (10 + n)) after n updates: the usual EMA warm-up, so that
+        a short (CPU) run's EMA is not dominated by the initial weights."""
+        n = int(self.ema_updates)
+        return min(self.cfg.ema_decay, (1 + n) / (10 + n))
 
     @torch.no_grad()
     def _update_ema(self) -> None:
-        d = self.cfg.ema_decay
+        d = self.ema_decay_now()
         for e, p in zip(self.ema.parameters(), self.net.parameters()):
             e.mul_(d).add_(p.detach(), alpha=1 - d)
+        self.ema_updates += 1
 
     def _marks(self, x: dict):
         return self.flag(x, self.spec.reset_key)
@@ -159,7 +174,7 @@ class NWMWorldModel(BaselineIO, WorldModel):
         gen = torch.Generator().manual_seed(self.cfg.sample_seed)
         noise = torch.randn(s.shape, generator=gen).to(s.device)
         pred = self.diffusion.ddim(lambda xt, tau: self.ema(xt, tau, *win, a), noise,
-                                   self.cfg.sample_steps)
+                                   self.cfg.sample_steps, self.cfg.x0_clip)
         return pred, win
 
     def as_input(self, pred, x_true: dict) -> dict:
