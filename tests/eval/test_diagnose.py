@@ -356,3 +356,17 @@ def test_stats_many_curves_at_once_equal_one_at_a_time_and_the_theory_bins():
     assert (mean_ci_along(x[:1], 0)[1] == 0).all()
     assert theory_bins(32).tolist() == [0, 1, 2, 4, 8, 16, 32] == log_bins(31, 1, 0).tolist()
     assert theory_bins(100).tolist() == [0, 1, 2, 4, 8, 16, 32, 64, 100]
+
+
+def test_paired_difference_is_taken_per_env_on_the_envs_both_have():
+    from l2world.eval.diagnose.checkpoints import paired_difference
+
+    def rows(env, t, value):
+        n = len(env)
+        return {"metric": np.array(["mse"] * n, dtype=object), "env_id": np.array(env),
+                "t": np.array(t), "k": np.ones(n, int), "value": np.array(value, float)}
+    a = rows([1, 1, 2, 2, 3], [5, 200, 200, 300, 200], [9.0, 1.0, 2.0, 4.0, 7.0])
+    b = rows([1, 2, 2], [150, 200, 150], [0.5, 1.0, 2.0])
+    mean, ci, n = paired_difference(a, b, 101, 10**9, "mse")
+    assert n == 2 and mean == pytest.approx(((1.0 - 0.5) + (3.0 - 1.5)) / 2)  # env 3: a only
+    assert paired_difference(a, b, 1, 4, "mse") is None

@@ -254,12 +254,15 @@ def table(kind: str, results) -> list[str]:
                        "full context", "restarted", "envs"], rows)
     if kind == "checkpoints":
         names = list(results[0]["rows"][0]["ranges"]) if results[0]["rows"] else []
+        late = names[-1] if names else ""
         for r in results:
             rows += [[r["run"], r["dataset"], x["split"], x["step"]] + [
-                _cell(*x["ranges"][n][:2]) if x["ranges"][n] else "" for n in names]
+                _cell(*x["ranges"][n][:2]) if x["ranges"][n] else "" for n in names] + [
+                _cell(*x["vs_last"][late][:2]) if x.get("vs_last", {}).get(late) else ""]
                 for x in r["rows"]]
-        return _table(["run", "dataset", "split", "step"] + [f"T{'' if n[0] == '>' else '='}{n}"
-                                                             for n in names], rows)
+        heads = [f"T{'' if n[0] == '>' else '='}{n}" for n in names]
+        return _table(["run", "dataset", "split", "step", *heads,
+                       f"{heads[-1] if heads else ''} minus last step (paired per env)"], rows)
     if kind == "predictive-coding":
         for r in results:
             for x in r["rows"]:

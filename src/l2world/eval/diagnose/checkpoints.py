@@ -7,7 +7,8 @@ step-NNNNNNN.pt``, each a real save at its own step) and its final ``RUN/ckpt.pt
 picks some of them. Each (checkpoint, set) is one ``l2world evaluate`` results file in
 ``OUT/checkpoints-results/`` (keyed by step, so they never overwrite each other); the summary
 holds, per set and checkpoint, the error by T range and the curve vs T (mean, 95 % CI over
-envs; ``eval.aggregate``).
+envs; ``eval.aggregate``), and the paired difference to the last checkpoint per env
+(``vs_last``: the same envs, so a small consistent change shows through the envs' spread).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from l2world.eval.aggregate import error_in_range, error_vs_context
@@ -23,6 +25,7 @@ from l2world.eval.diagnose.common import (SPLITS, DiagnoseError, header, open_ev
                                           pick_metric, result_path, tolist, write_result)
 from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
+from l2world.eval.stats import mean_ci, per_env_mean
 
 RANGES = ((1, 1), (2, 10), (11, 100), (101, 10**9))
 SNAPSHOT = re.compile(r"step-(\d+)\.pt$")
@@ -40,6 +43,30 @@ class CheckpointsConfig:
     metric: str | None = None
     batch_size: int = 512
     seed: int = 0
+
+
+def _rows(res: dict, metric: str, step: int, seen: bool) -> dict | None:
+    """The rows of one checkpoint step and split (None: no rows of ``metric``)."""
+    keep = (res["step"] == step) & (res["seen"].astype(bool) == seen)
+    part = {k: v[keep] for k, v in res.items()}
+    return part if (part["metric"] == metric).any() else None
+
+
+def paired_difference(a: dict, b: dict, t_lo: int, t_hi: int, metric: str) -> list | None:
+    """[mean, CI, n_envs] over envs of (env mean of a - env mean of b) for T in [t_lo, t_hi],
+    on the envs both have: checkpoints compared on the same envs, so the spread between envs
+    (wide with few of them) does not hide a consistent difference."""
+    means = []
+    for part in (a, b):
+        sel = (part["metric"] == metric) & (part["t"] >= t_lo) & (part["t"] <= t_hi)
+        if "k" in part:
+            sel &= part["k"] == 1
+        means.append(dict(zip(*(x.tolist() for x in per_env_mean(part["env_id"][sel],
+                                                                    part["value"][sel])))))
+    common = sorted(set(means[0]) & set(means[1]))
+    if not common:
+        return None
+    return [*mean_ci(np.array([means[0][e] - means[1][e] for e in common])), len(common)]
 
 
 def run_checkpoints(run) -> dict[int, Path]:
@@ -80,11 +107,11 @@ def diagnose_checkpoints(run, datasets, out, cfg: CheckpointsConfig = Checkpoint
                               if m != "bme" and "@" not in m], cfg.metric)
         rows = []
         for s in steps:
-            sub = {k: v[res["step"] == s] for k, v in res.items()}
             for flag, split in SPLITS:
-                part = {k: v[sub["seen"].astype(bool) == flag] for k, v in sub.items()}
-                if not (part["metric"] == metric).any():
+                part = _rows(res, metric, s, flag)
+                if part is None:
                     continue
+                last = _rows(res, metric, steps[-1], flag)
                 ranges = {_range_name(a, b): error_in_range(part, a, b, metric)
                           for a, b in RANGES}
                 curve = error_vs_context(part, metric=metric)[0]
@@ -92,7 +119,10 @@ def diagnose_checkpoints(run, datasets, out, cfg: CheckpointsConfig = Checkpoint
                              "T": tolist(curve["T"]), "mean": tolist(curve["mean"]),
                              "ci": tolist(curve["ci"]), "n_envs": curve["n_envs"].tolist(),
                              "ranges": {r: list(next(iter(c.values()))) if c else None
-                                        for r, c in ranges.items()}})
+                                        for r, c in ranges.items()},
+                             "vs_last": {_range_name(a, b): paired_difference(part, last, a, b,
+                                                                              metric)
+                                         for a, b in RANGES}})
         o = open_eval(run, ds, have[steps[-1]], device, threads, cfg.seed)
         payload = {**header("checkpoints", o, cfg.seed, asdict(cfg), command), "metric": metric,
                    "steps": steps, "results_files": [str(f) for f in files], "rows": rows}
