@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from l2world import __version__
@@ -51,7 +50,11 @@ def rollout(tasks: list[MazeTask], rngs: list[np.random.Generator], traj_len: in
     n = len(tasks)
     noise = np.array([r.uniform(*NOISE_RANGE) for r in rngs])
     starts = np.array([_start_pose(t, r) for t, r in zip(tasks, rngs)])
-    batch = MazeBatch(tasks, resolution=resolution, texture_filter=texture_filter)
+    # One render thread: the pool's processes are the parallelism, numba's threads on a batch
+    # of 8 small frames mostly wait for each other (10-50x slower on a loaded 2-core CPU), and
+    # the serial kernel skips loading the threading layer (~0.5 s per process).
+    batch = MazeBatch(tasks, resolution=resolution, texture_filter=texture_filter,
+                      parallel=False)
     frames, info = batch.reset(rng=rngs, poses=starts)
     oracle = BatchOracle(tasks, batch._arrays["grids"], batch.dynamics)  # = OracleAgent per task
     out = {
@@ -93,14 +96,7 @@ def generate_shard(name: str, seed: int, scale: float, resolution: int, texture_
     env_index = np.arange(start, stop) % spec.n_envs
     tasks = [make_task(seed, spec.env_source, int(e), spec.maze_size) for e in env_index]
     rngs = [trajectory_rng(spec, seed, i) for i in range(start, stop)]
-    # One render thread: the pool's processes are the parallelism, and numba's threads on a
-    # batch of 8 small frames mostly wait for each other (10-50x slower on a loaded 2-core CPU).
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        data = rollout(tasks, rngs, traj_len, resolution, texture_filter)
-    finally:
-        numba.set_num_threads(threads)
+    data = rollout(tasks, rngs, traj_len, resolution, texture_filter)
     data["env_index"] = env_index.astype(np.int32)
     data["task_id"] = np.array([t.task_id for t in tasks], dtype="<U16")
     return data

@@ -237,3 +237,19 @@ def test_pose_outside_the_grid_does_not_crash():
     task = room(5)
     img = render_frames(task, flat_textures(), [[-3.0, 20.0, 0.7], [2.5, 2.5, 1.0]], 32)
     assert img.shape == (2, 32, 32, 3)
+
+
+def test_serial_kernel_renders_the_parallel_kernels_pixels():
+    from l2world.envs.maze import sample_task
+    from l2world.envs.maze.render import prepare_batch, render_prepared, stack_task_arrays
+    from l2world.envs.maze.textures import make_textures
+
+    tasks = [sample_task(seed=s) for s in (1, 2, 3)]
+    a = stack_task_arrays(tasks)
+    poses = np.array([t.start for t in tasks])
+    for mode in ("mip", "nearest"):
+        args = prepare_batch(a["grids"], a["wall_tex"], a["ground"], a["ceil"], a["cell_size"],
+                             a["ceil_h"], a["cam_h"], a["fov"], a["obj_mask"], a["obj_rgb"],
+                             make_textures(), mode)
+        np.testing.assert_array_equal(render_prepared(args, poses, 48, 40),
+                                      render_prepared(args, poses, 48, 40, parallel=False))

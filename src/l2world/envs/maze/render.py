@@ -27,7 +27,7 @@ import weakref
 import numpy as np
 
 from l2world.envs.errors import EnvError
-from l2world.envs.maze.render_kernels import render_batch_kernel
+from l2world.envs.maze.render_kernels import render_batch_kernel, render_batch_serial
 from l2world.envs.maze.textures import TEXTURE_FILTERS, mip_atlas, mip_levels
 
 FOG_NEAR = 6.0  # m: no fog up to here
@@ -129,8 +129,11 @@ def prepare_batch(grids, wall_tex, ground, ceil, cell_size, ceil_h, cam_h, fov, 
             vec(ceil_h, np.float64), vec(cam_h, np.float64), vec(fov, np.float64), atlas, levels)
 
 
-def render_prepared(args: tuple, poses, H: int, W: int, out=None) -> np.ndarray:
-    """B mazes prepared by `prepare_batch`, poses [B, 3] -> uint8 [B, H, W, 3]."""
+def render_prepared(args: tuple, poses, H: int, W: int, out=None,
+                    parallel: bool = True) -> np.ndarray:
+    """B mazes prepared by `prepare_batch`, poses [B, 3] -> uint8 [B, H, W, 3]; with
+    `parallel` numba's threads split the batch, else the calling thread renders it all (the
+    same pixels, and no threading layer to load: what one-thread pool workers want)."""
     B = args[0].shape[0]
     poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
     if poses.shape[0] != B:
@@ -139,8 +142,8 @@ def render_prepared(args: tuple, poses, H: int, W: int, out=None) -> np.ndarray:
         raise ValueError(f"bad resolution {H}x{W}")
     if out is None:
         out = np.empty((B, H, W, 3), np.uint8)
-    render_batch_kernel(*args, poses, np.asarray(FOG_RGB, np.float64), FOG_NEAR, FOG_FAR,
-                        LIGHT_ALPHA, out)
+    kernel = render_batch_kernel if parallel else render_batch_serial
+    kernel(*args, poses, np.asarray(FOG_RGB, np.float64), FOG_NEAR, FOG_FAR, LIGHT_ALPHA, out)
     return out
 
 

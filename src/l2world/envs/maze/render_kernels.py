@@ -213,3 +213,16 @@ def render_batch_kernel(grids, wall_tex, obj_mask, obj_rgb, ground, ceil, cell_s
                     cell_size[b], ceil_h[b], cam_h[b], fov[b], textures, levels,
                     poses[b, 0], poses[b, 1], poses[b, 2], fog_rgb, fog_near, fog_far, alpha,
                     out[b])
+
+
+@njit(cache=True)
+def render_batch_serial(grids, wall_tex, obj_mask, obj_rgb, ground, ceil, cell_size, ceil_h,
+                        cam_h, fov, textures, levels, poses, fog_rgb, fog_near, fog_far, alpha,
+                        out):
+    """`render_batch_kernel` on the calling thread only (same pixels): a parallel kernel's
+    threading layer costs ~0.5 s to load per process, which a one-thread pool worker skips."""
+    for b in range(out.shape[0]):
+        _render_one(grids[b], wall_tex[b], obj_mask[b], obj_rgb[b], ground[b], ceil[b],
+                    cell_size[b], ceil_h[b], cam_h[b], fov[b], textures, levels,
+                    poses[b, 0], poses[b, 1], poses[b, 2], fog_rgb, fog_near, fog_far, alpha,
+                    out[b])

@@ -39,7 +39,8 @@ class MazeBatch:
     `step(actions [B]) -> (frames, reward [B], terminated [B], info)`.
 
     `textures` defaults to the env's (`make_textures(96, 64)`); `goal_reward` and
-    `collision_penalty` as `Maze3DEnv`; `texture_filter` as `render.render_batch`.
+    `collision_penalty` as `Maze3DEnv`; `texture_filter` as `render.render_batch`; `parallel`
+    as `render.render_prepared` (False: render on the calling thread).
     """
 
     def __init__(
@@ -51,6 +52,7 @@ class MazeBatch:
         goal_reward: float = 1.0,
         collision_penalty: float = 0.1,
         texture_filter: str = "mip",
+        parallel: bool = True,
     ) -> None:
         if not tasks:
             raise EnvError("tasks: need at least one MazeTask")
@@ -72,6 +74,7 @@ class MazeBatch:
         self._grids = [t.grid_array() for t in self.tasks]
         self._arrays = a = stack_task_arrays(self.tasks)
         self.texture_filter = texture_filter
+        self.parallel = bool(parallel)
         self._render_args = prepare_batch(
             a["grids"], a["wall_tex"], a["ground"], a["ceil"], a["cell_size"], a["ceil_h"],
             a["cam_h"], a["fov"], a["obj_mask"], a["obj_rgb"], self.textures, texture_filter)
@@ -176,7 +179,8 @@ class MazeBatch:
         return self._render(), reward, terminated, self._info(impact > 0, impact)
 
     def _render(self) -> np.ndarray:
-        return render_prepared(self._render_args, self.poses, self.resolution, self.resolution)
+        return render_prepared(self._render_args, self.poses, self.resolution, self.resolution,
+                               parallel=self.parallel)
 
     def _info(self, collided: np.ndarray, impact: np.ndarray) -> dict[str, np.ndarray]:
         return {
