@@ -110,7 +110,9 @@ class Maze3DEnv(gym.Env):
       RNG with `sampler`, so `reset(seed=s)` gives the same task and start for the same s.
     - `resolution`: image side, 32..512.
     - `render_fn`: see the module docstring; None picks `default_render_fn()`, the
-      first-person renderer (ImportError if numba is missing; no silent fallback).
+      first-person renderer (ImportError if numba is missing; no silent fallback), with
+      mip-filtered textures; `functools.partial(render_frames, texture_filter="nearest")`
+      gives the unfiltered lookups (docs/maze-render.md#texture-filtering).
     - `sampler`: `MazeSamplerConfig` used when `task` is None.
     - `dynamics`: `DynamicsConfig` (dt, sub-steps, agent radius).
     - `goal_reward`, `collision_penalty`: reward scales.
