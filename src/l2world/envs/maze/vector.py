@@ -87,6 +87,7 @@ class MazeBatch:
         self._tour_arr = np.zeros((self.B, K), np.int64)  # self.tours as an array
         self._tour_len = np.zeros(self.B, np.int64)
         self._rows = np.arange(self.B)
+        self._targets: np.ndarray | None = None  # current_targets(), until a target changes
         self.poses = np.zeros((self.B, 3))
         self.tours: list[list[int]] = [[] for _ in range(self.B)]
         self.target_index = np.zeros(self.B, np.int64)
@@ -136,12 +137,15 @@ class MazeBatch:
             self._tour_arr[b, :len(self.tours[b])] = self.tours[b]
             self._tour_len[b] = len(self.tours[b])
             self.target_index[b] = 0
+        self._targets = None
 
     def current_targets(self) -> np.ndarray:
         """int64 [B]: index into `task.objects` of each current target, -1 once a tour is done."""
-        last = self._tour_arr.shape[1] - 1
-        k = self._tour_arr[self._rows, np.minimum(self.target_index, last)]
-        return np.where(self.target_index < self._tour_len, k, -1)
+        if self._targets is None:
+            last = self._tour_arr.shape[1] - 1
+            k = self._tour_arr[self._rows, np.minimum(self.target_index, last)]
+            self._targets = np.where(self.target_index < self._tour_len, k, -1)
+        return self._targets.copy()
 
     def target_cells(self) -> list[tuple[int, int] | None]:
         """(row, col) of each current target, None once a tour is done."""
@@ -171,21 +175,24 @@ class MazeBatch:
                      _TURNS[actions], _SPEEDS[actions], float(d.dt), int(d.substeps),
                      float(d.radius), impact)
         reward = -self.collision_penalty * impact
-        k = self.current_targets()
-        hit = (k >= 0) & (self.cells() == self._obj_arr[self._rows, np.maximum(k, 0)]).all(1)
-        reward[hit] += self.goal_reward
-        self.target_index[hit] += 1
+        k, cells = self.current_targets(), self.cells()
+        hit = (k >= 0) & (cells == self._obj_arr[self._rows, np.maximum(k, 0)]).all(1)
+        if hit.any():
+            reward[hit] += self.goal_reward
+            self.target_index[hit] += 1
+            self._targets = None
         terminated = self.target_index >= self._tour_len
-        return self._render(), reward, terminated, self._info(impact > 0, impact)
+        return self._render(), reward, terminated, self._info(impact > 0, impact, cells)
 
     def _render(self) -> np.ndarray:
         return render_prepared(self._render_args, self.poses, self.resolution, self.resolution,
                                parallel=self.parallel)
 
-    def _info(self, collided: np.ndarray, impact: np.ndarray) -> dict[str, np.ndarray]:
+    def _info(self, collided: np.ndarray, impact: np.ndarray,
+              cells: np.ndarray | None = None) -> dict[str, np.ndarray]:
         return {
             "pose": self.poses.copy(),
-            "cell": self.cells(),
+            "cell": self.cells() if cells is None else cells,
             "target_index": self.target_index.copy(),
             "target": self.current_targets(),
             "collided": np.asarray(collided, bool),
