@@ -49,10 +49,12 @@ def bench_generate(name: str = "8k-envs-scope12", scale: float = 1.0, workers: i
 def bench_maze_generate(name: str = "cpu-few-l", scale: float = 0.4, workers: int = 2) -> dict:
     """End-to-end maze data generation (oracle, dynamics, rendering, writing, checksums)."""
     from l2world.data.maze import generate_maze
+    load = os.getloadavg()[0]  # the machine is shared: the 1-minute load before and after
     seconds, config, size = _timed_generate(generate_maze, name, scale, workers)
     return {"dataset": name, "scale": scale, "workers": workers, "frames": config["n_frames"],
-            "resolution": config["resolution"], "seconds": round(seconds, 2),
-            "frames_per_s": round(config["n_frames"] / seconds), "bytes": size}
+            "resolution": config["resolution"], "texture_filter": config["texture_filter"],
+            "seconds": round(seconds, 2), "frames_per_s": round(config["n_frames"] / seconds),
+            "bytes": size, "load_average": [load, os.getloadavg()[0]]}
 
 
 def bench_train(presets=("cartpole",), steps: int = 20, compile_modes=(False, True)) -> dict:
