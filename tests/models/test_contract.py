@@ -41,12 +41,14 @@ def _image(root):
     return {"train": latents, "eval": evalset, "presets": ("maze-tiny",), "metric": "psnr"}
 
 
-# (model, data) pairs; the baselines run on both kinds of data (docs/baselines.md)
+# (model, data) pairs; the baselines run on both kinds of data (docs/baselines.md), on shorter
+# windows in two segments (their loss carries the state from segment to segment)
 RECIPES = {"l2world-raw": (_raw,), "l2world-image": (_image,), "dreamer": (_raw, _image),
            "nwm": (_raw, _image)}
-CASES = [pytest.param(name, recipe, id=f"{name}-{recipe.__name__[1:]}",
-                      marks=[pytest.mark.slow] if name in ("dreamer", "nwm")
-                      and recipe is _image else [])
+WINDOWS = {_raw: dict(seq_len=40, segment_len=20), _image: dict(segment_len=12)}
+CASES = [pytest.param(name, recipe, WINDOWS[recipe] if len(recipes) > 1 else {},
+                      id=name if len(recipes) == 1 else f"{name}-{recipe.__name__[1:]}",
+                      marks=[pytest.mark.slow] if len(recipes) > 1 and recipe is _image else [])
          for name, recipes in sorted(RECIPES.items()) for recipe in recipes]
 
 
@@ -54,14 +56,15 @@ def test_every_registered_model_has_a_recipe():
     assert set(model_names()) == set(RECIPES), "add a recipe for each new model"
 
 
-@pytest.mark.parametrize("name, recipe", CASES)
-def test_contract(name, recipe, tmp_path):
+@pytest.mark.parametrize("name, recipe, window", CASES)
+def test_contract(name, recipe, window, tmp_path):
     data = recipe(tmp_path)
     from l2world.data.format import ShardedDataset
     from l2world.data.spec import spec_of
     if name in DEFAULT_MODEL.values():  # the baselines are no data kind's default
         assert default_model_for(spec_of(ShardedDataset(data["train"]).manifest)) == name
-    cfg = tiny_config(name, data["presets"], max_steps=6, ckpt_every=3, log_every=1, threads=1)
+    cfg = tiny_config(name, data["presets"], max_steps=6, ckpt_every=3, log_every=1, threads=1,
+                      **window)
     full = train(cfg, data["train"], tmp_path / "full", progress=False)
 
     def interrupt(step):
