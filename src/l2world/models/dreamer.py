@@ -11,7 +11,9 @@ An RSSM (``models/rssm.py``) over the same observations as L2World (``models/bas
     y_t = dec(h_t, z_t)                                  reconstruction of symlog(z_t) or s_t
     L = sum_dims (y_t - target_t)^2 + 0.5 max(1, KL[sg(q) || p]) + 0.1 max(1, KL[q || sg(p)])
 
-with 1 % unimix on every categorical and straight-through samples (DreamerV3). The loss at
+with 1 % unimix on every categorical and straight-through samples (DreamerV3 paper; its
+current code weighs the dynamics term 1.0 and uses RMSNorm, the paper 0.5 and LayerNorm, which
+issue 10 asks for). The loss at
 position t (target o_{t+1}) is the reconstruction and KL of step t+1; KL terms whose step
 starts a new episode (the action at t ended the old one) are left out, as the prior cannot know
 the reset state.
@@ -86,8 +88,8 @@ class DreamerWorldModel(BaselineIO, WorldModel):
         D, E, S, C = cfg.deter, cfg.hidden, cfg.stoch, cfg.classes
         self.enc = mlp(O + (0 if self.latent else 1), E, cfg.mlp_layers, E)
         self.gru = BlockGRU(D, S * C, spec.n_actions, E, cfg.blocks)
-        self.prior_net = mlp(D, E, 1, S * C)
-        self.post_net = mlp(D + E, E, 1, S * C)
+        self.prior_net = mlp(D, E, 2, S * C)  # DreamerV3: imglayers 2
+        self.post_net = mlp(D + E, E, 1, S * C)  # obslayers 1
         self.dec = mlp(D + S * C, E, cfg.mlp_layers, O)
 
     def init_state(self, batch_size: int, device=None):
