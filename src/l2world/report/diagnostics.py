@@ -13,6 +13,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from l2world.data.format import read_json  # noqa: E402
@@ -62,6 +63,9 @@ def _label(r: dict) -> str:
 
 
 def _save(fig, path: Path) -> None:
+    for ax in fig.axes:  # T and w ticks as 1, 10, 100 (not 10^0, ...)
+        if ax.get_xscale() == "log":
+            ax.xaxis.set_major_formatter(mticker.FuncFormatter(lambda v, _: f"{v:g}"))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -71,6 +75,14 @@ def _band(ax, x, mean, ci, **kw):
     x, mean, ci = (np.asarray(v, dtype=float) for v in (x, mean, ci))
     line, = ax.plot(x, mean, marker="o", ms=3, **kw)
     ax.fill_between(x, mean - ci, mean + ci, color=line.get_color(), alpha=0.2)
+
+
+def _log_limits(ax, means) -> None:
+    """y limits of a log axis from the curves' means (with few envs the CI band reaches
+    below zero and would squash the curves)."""
+    m = np.asarray([v for v in means if v is not None and v > 0], dtype=float)
+    if len(m):
+        ax.set_ylim(m.min() / 1.5, m.max() * 1.5)
 
 
 def _panels(n: int, w: float = 4.6, h: float = 3.6):
@@ -136,9 +148,13 @@ def plot_checkpoints(results, path: Path) -> None:
     for ax, (r, split) in zip(axes, panels):
         for row in (row for row in r["rows"] if row["split"] == split):
             _band(ax, row["T"], row["mean"], row["ci"], label=f"step {row['step']}")
+        log_y = r["metric"] not in ("psnr", "ssim")
         ax.set(xscale="log", xlabel="context length T", ylabel=r["metric"],
-               yscale="linear" if r["metric"] in ("psnr", "ssim") else "log",
+               yscale="log" if log_y else "linear",
                title=f"{r['run']} on {r['dataset']} ({split})")
+        if log_y:
+            _log_limits(ax, [m for row in r["rows"] if row["split"] == split
+                             for m in row["mean"]])
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, title="checkpoint")
     fig.suptitle("Checkpoints side by side (mean, 95% CI over envs)")
