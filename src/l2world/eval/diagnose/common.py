@@ -62,7 +62,7 @@ class Opened:
     @property
     def length(self) -> int:
         """L, steps per trajectory."""
-        return int(self.ds._array(0, self.keys[0]).shape[1])
+        return int(self.ds.manifest["config"]["traj_len"])
 
     def env_ids(self) -> np.ndarray:
         """The env of every trajectory [N] (the trajectory index where the set has none)."""
