@@ -20,4 +20,5 @@ l2world diagnose horizon --run $R --dataset $D --out $O/diag --threads 1
 l2world diagnose predictive-coding --run $R --dataset $D --out $O/diag --threads 1 --contexts 10 100
 l2world diagnose bme --run $R --dataset $D --out $O/diag --threads 1
 l2world diagnose memory-map --run $R --dataset $O/data/eval-seen-4envs --out $O/diag --threads 1 --include-seen
+l2world diagnose memory-map --run $R --dataset $O/data/eval-scope2 --out $O/diag --threads 1 --per-env 2
 l2world report $O/diag/checkpoints-results $O/diag --out $O/report
