@@ -226,10 +226,15 @@ def test_memory_features_are_the_gsa_state_of_every_layer(setup):
     assert torch.equal(feats[2], torch.cat([hk.flatten(1), hv.flatten(1)], 1))
 
 
-def test_a_model_without_memory_is_refused_by_name(setup):
-    o = open_eval(setup["run"], setup["seen"])
+def test_a_model_without_memory_is_refused_by_name(setup, tmp_path, monkeypatch):
+    from l2world.train.run import load_run
+
+    def patched(run, checkpoint=None, device="cpu"):
+        model, meta = load_run(run, checkpoint, device)
+        return LastFrames(model).eval(), meta
+    monkeypatch.setattr(l2world.eval.diagnose.common, "load_run", patched)
     with pytest.raises(ModelError, match="'last-frames' exposes no memory"):
-        LastFrames(o.model).memory_features(None)
+        diagnose_memory(setup["run"], setup["seen"], tmp_path, MemoryConfig(include_seen=True))
 
 
 def test_silhouette_separates_separated_clusters_and_not_mixed_ones():

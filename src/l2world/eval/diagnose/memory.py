@@ -113,6 +113,8 @@ def embed(features: np.ndarray, labels: np.ndarray, cfg: MemoryConfig) -> dict:
 def diagnose_memory(run, dataset, out, cfg: MemoryConfig = MemoryConfig(), checkpoint=None,
                     device: str = "cpu", threads: int = 0, command: str | None = None):
     o = open_eval(run, dataset, checkpoint, device, threads, cfg.seed)
+    if type(o.model).memory_features is WorldModel.memory_features:
+        o.model.memory_features(None)  # the protocol's ModelError: "exposes no memory"
     n_layers = o.model.cfg.n_layers if hasattr(o.model.cfg, "n_layers") else None
     layers = list(cfg.layers) or (default_layers(n_layers) if n_layers else [])
     if not layers:
