@@ -135,21 +135,23 @@ class NWMWorldModel(BaselineIO, WorldModel):
             e.mul_(d).add_(p.detach(), alpha=1 - d)
         self.ema_updates += 1
 
-    def _marks(self, x: dict):
-        return self.flag(x, self.spec.reset_key)
+    def _inputs(self, x: dict):
+        """(o_t in model units, a_t, reset_t) of x {key: [B, (T,) ...]}."""
+        return self.observation(x), x[self.spec.action_key], self.flag(x, self.spec.reset_key)
 
     def _start(self, s, a, r):
-        """The window before the first step: o_0 repeated, no actions, no resets."""
+        """The window before the first step [B, F, ...]: o_0 repeated, no actions, no resets."""
         F = self.cfg.context_frames
-        return (s[:, None].expand(-1, F, *s.shape[1:]), torch.full_like(a[:, None].expand(-1, F),
-                self.spec.n_actions), torch.zeros_like(r[:, None].expand(-1, F)))
+        pad = torch.full((len(a), F), self.spec.n_actions, dtype=a.dtype, device=a.device)
+        return (s[:, None].expand(-1, F, *s.shape[1:]), pad,
+                torch.zeros((len(r), F), dtype=r.dtype, device=r.device))
 
     def loss(self, batch: dict, state):
         """batch [B, L+1, ...] -> (mean over B x L of the DDPM loss of o_{t+1} given the window
         ending at t, logs, the window after the L inputs)."""
         if self.training and state is None:
             self._update_ema()
-        s, a, r = self.observation(batch), batch[self.spec.action_key], self._marks(batch)
+        s, a, r = self._inputs(batch)
         B, T1, O = s.shape
         F, L = self.cfg.context_frames, T1 - 1
         win = state or self._start(s[:, 0], a[:, 0], r[:, 0])
@@ -168,7 +170,7 @@ class NWMWorldModel(BaselineIO, WorldModel):
     @torch.no_grad()
     def step(self, x: dict, state=None):
         """x_t -> (o_hat_{t+1} in model units [B, O], window ending at t)."""
-        s, a, r = self.observation(x), x[self.spec.action_key], self._marks(x)
+        s, a, r = self._inputs(x)
         win = state or self._start(s, a, r)
         win = tuple(torch.cat([w[:, 1:], v[:, None]], 1) for w, v in zip(win, (s, a, r)))
         gen = torch.Generator().manual_seed(self.cfg.sample_seed)
