@@ -101,8 +101,14 @@ def test_transfer_chain_tiny(tmp_path, monkeypatch):
     assert meta["spec"]["n_actions"] == 3 and model.act_enc.weight.shape[0] == 3
     assert meta["spec"]["extra"]["vae"]["path"].startswith(str(out / "vae"))
     assert load_run(out / "runs/scratch-f050")[1]["run"]["optim"]["init_from"] == ""
-    rows = {(r["model"], r["dataset"]) for r in summary["summary"]}
+    rows = {(r["model"], r["dataset"]) for r in summary["summary"]["runs"]}
     assert rows == {(m, "eval-unseen-mw-e2-l12") for m in runs}
+    paired = {r["fraction"]: r for r in summary["summary"]["paired"]}
+    one = {(r["model"], r["dataset"]): r for r in summary["summary"]["runs"]}
+    assert set(paired) == {"f050", "f100"}
+    ds = "eval-unseen-mw-e2-l12"
+    assert paired["f100"]["late"] == pytest.approx(
+        one["pretrained-f100", ds]["late"] - one["scratch-f100", ds]["late"], abs=2e-3)
     md = (out / "report/report.md").read_text()
     assert all(f"| {m} |" in md for m in runs) and "| pretrained-f100 |" in (
         out / "transfer.md").read_text()

@@ -204,29 +204,47 @@ def run_transfer(cfg: TransferConfig, maze_run: str | Path, train_set: str | Pat
     return out / "transfer.json"
 
 
-def summarise(results: Path, early_t: int) -> list[dict]:
-    """Per (run, eval set): one-step PSNR early (t <= early_t), late (t > T / 2) and the gain,
-    mean and 95 % t-interval half-width over trajectories."""
+def _per_trajectory(res: dict, sel: np.ndarray, early_t: int) -> dict[str, np.ndarray]:
+    """{early, late, gain}: per trajectory (sorted by index) mean one-step PSNR at t <= early_t,
+    at t > T / 2, and late - early."""
+    t, traj, v = res["t"][sel], res["trajectory"][sel], res["value"][sel]
+    half = t.max() / 2
+    ids = np.unique(traj)
+    early = np.array([v[(traj == j) & (t <= early_t)].mean() for j in ids])
+    late = np.array([v[(traj == j) & (t > half)].mean() for j in ids])
+    return {"early": early, "late": late, "gain": late - early}
+
+
+def summarise(results: Path, early_t: int) -> dict[str, list[dict]]:
+    """``runs``: per (run, eval set) one-step PSNR early (t <= early_t), late (t > T / 2) and the
+    gain; ``paired``: pretrained minus scratch per fraction and eval set, trajectory by
+    trajectory (the same trajectories), with how many trajectories the pre-trained run wins.
+    Means and 95 % t-interval half-widths over trajectories."""
     from l2world.eval.results import read_results, result_files
     from l2world.eval.stats import mean_ci
     res = read_results(result_files([results]))
     one = (res["metric"] == "psnr") & (res["k"] == 1)
-    rows = []
+    per = {}
     for model, ds in sorted({(m, d) for m, d in zip(res["model"][one], res["dataset"][one])}):
         sel = one & (res["model"] == model) & (res["dataset"] == ds)
-        t, traj, v = res["t"][sel], res["trajectory"][sel], res["value"][sel]
-        half = t.max() / 2
-        per = {w: [] for w in ("early", "late", "gain")}
-        for j in np.unique(traj):
-            e, lt = v[(traj == j) & (t <= early_t)], v[(traj == j) & (t > half)]
-            per["early"].append(e.mean())
-            per["late"].append(lt.mean())
-            per["gain"].append(lt.mean() - e.mean())
-        row = {"model": str(model), "dataset": str(ds), "n_trajectories": len(per["early"])}
-        for w, x in per.items():
-            row[w], row[f"{w}_ci"] = (round(float(y), 3) for y in mean_ci(np.array(x)))
-        rows.append(row)
-    return rows
+        per[str(model), str(ds)] = _per_trajectory(res, sel, early_t)
+
+    def stats(row: dict, x: dict) -> dict:
+        for w, v in x.items():
+            row[w], row[f"{w}_ci"] = (round(float(y), 3) for y in mean_ci(v))
+        return row
+
+    runs = [stats({"model": m, "dataset": d, "n_trajectories": len(x["early"])}, x)
+            for (m, d), x in per.items()]
+    paired = []
+    for (m, d), x in per.items():
+        other = (m.replace("pretrained-", "scratch-", 1), d)
+        if m.startswith("pretrained-") and other in per:
+            diff = {w: x[w] - per[other][w] for w in x}
+            paired.append(stats({"fraction": m.split("-", 1)[1], "dataset": d,
+                                 "pretrained_wins_late": int((diff["late"] > 0).sum()),
+                                 "n_trajectories": len(diff["late"])}, diff))
+    return {"runs": runs, "paired": paired}
 
 
 def summary_markdown(s: dict) -> str:
@@ -236,10 +254,17 @@ def summary_markdown(s: dict) -> str:
              f"{s['config']['early_t']}, late: second half of the trajectory.", "",
              "| run | eval set | trajectories | early | late | late - early |",
              "|---|---|---|---|---|---|"]
-    for r in s["summary"]:
+    ci = lambda r, w: f"{r[w]:.2f} +- {r[w + '_ci']:.2f}"  # noqa: E731
+    for r in s["summary"]["runs"]:
         lines.append(f"| {r['model']} | {r['dataset']} | {r['n_trajectories']} | "
-                     f"{r['early']:.2f} +- {r['early_ci']:.2f} | {r['late']:.2f} +- "
-                     f"{r['late_ci']:.2f} | {r['gain']:.2f} +- {r['gain_ci']:.2f} |")
+                     f"{ci(r, 'early')} | {ci(r, 'late')} | {ci(r, 'gain')} |")
+    lines += ["", "Pre-trained minus scratch, paired by trajectory (dB):", "",
+              "| data | eval set | early | late | late - early | pre-trained better (late) |",
+              "|---|---|---|---|---|---|"]
+    for r in s["summary"]["paired"]:
+        lines.append(f"| {r['fraction']} | {r['dataset']} | {ci(r, 'early')} | {ci(r, 'late')} "
+                     f"| {ci(r, 'gain')} | {r['pretrained_wins_late']} / "
+                     f"{r['n_trajectories']} |")
     return "\n".join(lines) + "\n"
 
 
