@@ -91,8 +91,14 @@ def _strips(a):
 
 
 def _demo(a):
+    if a.family == "maze":
+        from l2world.demo_maze import demo_maze
+        demo_maze(a.out or "demo-maze", a.plan, 1.0 if a.scale is None else a.scale, a.set,
+                  a.seed, a.workers, a.threads, progress=not a.no_progress)
+        return
     from l2world.demo import demo
-    demo(a.out, a.scale, a.eval_scale, [p for i in a.preset for p in i.split(",")], a.set,
+    demo(a.out or "demo-out", 1 / 16 if a.scale is None else a.scale, a.eval_scale,
+         [p for i in (a.preset or ["cartpole", "cpu"]) for p in i.split(",")], a.set,
          a.seed, a.workers, progress=not a.no_progress)
 
 
@@ -205,11 +211,20 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--search", type=int, default=64, help="trajectories searched (worst)")
     s.set_defaults(func=_strips)
 
-    d = sub.add_parser("demo", help="the cart-pole ICL demo, end to end on the CPU")
-    d.add_argument("--out", default="demo-out", metavar="DIR")
-    d.add_argument("--scale", type=float, default=1 / 16, help="training-set scale")
-    d.add_argument("--eval-scale", type=float, default=0.5, help="evaluation-set scale")
-    d.add_argument("--preset", nargs="+", default=["cartpole", "cpu"])
+    d = sub.add_parser("demo", help="the ICL demos end to end on the CPU: cart-pole (default) "
+                       "or maze")
+    d.add_argument("family", nargs="?", default="cartpole", choices=["cartpole", "maze"])
+    d.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default: demo-out, or demo-maze for the maze demo)")
+    d.add_argument("--scale", type=float, default=None,
+                   help="training-set scale (cart-pole: 1/16 of the paper's sets; maze: 1 = "
+                   "the plan's frames and steps)")
+    d.add_argument("--eval-scale", type=float, default=0.5, help="cart-pole: evaluation-set scale")
+    d.add_argument("--preset", nargs="+", default=None,
+                   help="cart-pole: model presets (default: cartpole cpu)")
+    d.add_argument("--plan", default="cpu", choices=["cpu", "paper", "tiny"],
+                   help="maze: cpu (top-down rung, this machine) or paper (first-person, GPU)")
+    d.add_argument("--threads", type=int, default=1, help="maze: torch threads per stage")
     d.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--workers", type=int, default=2)
@@ -238,10 +253,10 @@ def parser() -> argparse.ArgumentParser:
     add_join_parser(sub)
     from l2world.envs.maze.show import add_show_parser
     add_show_parser(sub)
-    from l2world.eval.diagnose.cli import add_parser as add_diagnose_parser
-    add_diagnose_parser(sub, _diagnose)
     from l2world.train.transfer import add_parser as add_transfer_parser
     add_transfer_parser(sub)
+    from l2world.eval.diagnose.cli import add_parser as add_diagnose_parser
+    add_diagnose_parser(sub, _diagnose)
 
     for sp in (g, t, e, r, d):
         sp.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -1,0 +1,43 @@
+"""`l2world demo maze` end to end at the tiny plan: every stage, the results and the page."""
+
+import json
+import re
+
+import pyarrow.parquet as pq
+import pytest
+
+from l2world.cli import main
+from l2world.demo_maze import PLANS, DemoError, _scaled, demo_maze
+
+
+def test_scale_multiplies_frames_and_steps_and_is_checked():
+    cpu = PLANS["cpu"]
+    p = _scaled(cpu, 0.5)
+    assert p.frames == cpu.many_envs * cpu.long_len  # never below one trajectory per env
+    assert "max_steps=300" in p.model_set and p.vae_steps == cpu.vae_steps // 2
+    assert _scaled(cpu, 2).frames == 2 * cpu.frames
+    with pytest.raises(DemoError, match="scale"):
+        _scaled(PLANS["cpu"], 0)
+    with pytest.raises(DemoError, match="plan"):
+        demo_maze("/nonexistent", plan="huge")
+
+
+@pytest.mark.slow
+def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
+    out = tmp_path / "dm"
+    assert main(["demo", "maze", "--plan", "tiny", "--out", str(out), "--no-progress"]) in (0, None)
+    res = out / "results"
+    files = sorted(p.name for p in res.glob("*.parquet"))
+    # every model on the unseen set and on its own seen set
+    for run, seen in (("many", "seen-many"), ("few", "seen-few"), ("short", "seen-many")):
+        assert any(f.startswith(f"{run}__eval-unseen") for f in files), files
+        seen_name = json.loads((out / "data" / seen / "manifest.json").read_text())["name"]
+        assert any(f.startswith(f"{run}__{seen_name}__") for f in files), files
+    metrics = set(pq.read_table(next(res.glob("many__eval-unseen*.parquet")),
+                                columns=["metric"]).to_pydict()["metric"])
+    assert {"psnr", "psnr_copy_last", "psnr_vae"} <= metrics
+    assert {"psnr@w1", "psnr@w10"} <= metrics, metrics  # the horizon control
+    assert len(list(res.glob("diagnose-shuffle*.json"))) == 3
+    html = (out / "report" / "report.html").read_text()
+    assert "<img" in html and re.search(r"shuffle", html, re.I)
+    assert "done; report:" in capsys.readouterr().out
