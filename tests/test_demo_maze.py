@@ -25,7 +25,8 @@ def test_scale_multiplies_frames_and_steps_and_is_checked():
 @pytest.mark.slow
 def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     out = tmp_path / "dm"
-    assert main(["demo", "maze", "--plan", "tiny", "--out", str(out), "--no-progress"]) in (0, None)
+    assert main(["demo", "maze", "--plan", "tiny", "--out", str(out), "--no-progress",
+                 "--with-baselines"]) in (0, None)
     res = out / "results"
     files = sorted(p.name for p in res.glob("*.parquet"))
     # every model on the unseen set and on its own seen set
@@ -33,6 +34,8 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
         assert any(f.startswith(f"{run}__eval-unseen") for f in files), files
         seen_name = json.loads((out / "data" / seen / "manifest.json").read_text())["name"]
         assert any(f.startswith(f"{run}__{seen_name}__") for f in files), files
+    for base in ("dreamer", "nwm"):
+        assert any(f.startswith(f"{base}-many__eval-unseen") for f in files), files
     metrics = set(pq.read_table(next(res.glob("many__eval-unseen*.parquet")),
                                 columns=["metric"]).to_pydict()["metric"])
     assert {"psnr", "psnr_copy_last", "psnr_vae"} <= metrics

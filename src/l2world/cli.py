@@ -94,7 +94,7 @@ def _demo(a):
     if a.family == "maze":
         from l2world.demo_maze import demo_maze
         demo_maze(a.out or "demo-maze", a.plan, 1.0 if a.scale is None else a.scale, a.set,
-                  a.seed, a.workers, a.threads, progress=not a.no_progress)
+                  a.seed, a.workers, a.threads, a.with_baselines, progress=not a.no_progress)
         return
     from l2world.demo import demo
     demo(a.out or "demo-out", 1 / 16 if a.scale is None else a.scale, a.eval_scale,
@@ -225,6 +225,8 @@ def parser() -> argparse.ArgumentParser:
     d.add_argument("--plan", default="cpu", choices=["cpu", "paper", "tiny"],
                    help="maze: cpu (top-down rung, this machine) or paper (first-person, GPU)")
     d.add_argument("--threads", type=int, default=1, help="maze: torch threads per stage")
+    d.add_argument("--with-baselines", action="store_true",
+                   help="maze: also train and evaluate the dreamer and nwm baselines")
     d.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--workers", type=int, default=2)

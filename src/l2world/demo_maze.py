@@ -8,6 +8,8 @@ Stages, each resumed when re-run (a killed demo continues where it stopped):
 3. the latent stores of the three training sets; 4. one `l2world-image` model per set;
 5. evaluation of every model on every evaluation set with the horizon control (the model
    restarted w steps back, w in `restarts`), the context-shuffle diagnostic;
+   `with_baselines`: the Dreamer RSSM and NWM (`models.dreamer`, `models.nwm`) trained on the
+   many set with the same preset, steps and data, evaluated beside it;
 6. the report (report.html) over all of it.
 
 Plans: `cpu` runs on this 2-core machine in the top-down view (`envs.maze.topdown`, the CPU rung:
@@ -86,9 +88,12 @@ def _scaled(plan: MazeDemoPlan, scale: float) -> MazeDemoPlan:
                    vae_steps=max(1, round(plan.vae_steps * scale)) if plan.vae_steps else 0)
 
 
+BASELINES = ("dreamer", "nwm")  # trained on the many set with the same preset and budget
+
+
 def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1.0,
               overrides=(), seed: int = 0, workers: int = 2, threads: int = 1,
-              progress: bool = True) -> Path:
+              with_baselines: bool = False, progress: bool = True) -> Path:
     if plan not in PLANS:
         raise DemoError(f"unknown maze demo plan {plan!r}; valid: {', '.join(PLANS)}")
     p = _scaled(PLANS[plan], scale)
@@ -124,12 +129,24 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     for k in names:
         runs[k] = train(cfg, lat[k], out / "runs" / k, progress=progress)
         log(f"trained {k}")
+    baselines = {}
+    for name in BASELINES if with_baselines else ():
+        bcfg = build_run_config(name, [p.model_preset],
+                                [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
+                                 *overrides])
+        baselines[name] = train(bcfg, lat["many"], out / "runs" / f"{name}-many",
+                                progress=progress)
+        log(f"trained {name} on the many set")
 
     res = out / "results"
     for k, run in runs.items():
         for e in evals:
             if e == "seen-few" and k != "few" or e == "seen-many" and k == "few":
                 continue  # each model's own seen set, and the unseen set for all
+            evaluate(run, data[e], res, batch_size=16, restarts=p.restarts,
+                     restart_t_min=p.restart_from, threads=threads, progress=progress)
+    for run in baselines.values():
+        for e in ("unseen", "seen-many"):
             evaluate(run, data[e], res, batch_size=16, restarts=p.restarts,
                      restart_t_min=p.restart_from, threads=threads, progress=progress)
     log("evaluated (with the horizon control)")
