@@ -14,7 +14,7 @@ def _generate(a):
         from l2world.data.miniworld import generate_miniworld_from_args
         print(f"dataset ready: {generate_miniworld_from_args(a)}")
         return
-    if a.kind == "maze" and a.view == "topdown":
+    if a.kind == "maze" and a.view.startswith("topdown"):
         from l2world.data.maze_topdown import generate_topdown_from_args
         print(f"dataset ready: {generate_topdown_from_args(a)}")
         return
@@ -141,9 +141,11 @@ def parser() -> argparse.ArgumentParser:
                    help="maze: texture lookup, mip (filtered, default) or nearest (unfiltered)")
     g.add_argument("--part", metavar="I/N", help="maze: write only part I of N (1-based), "
                    "joined by `l2world join`")
-    g.add_argument("--view", choices=["first-person", "topdown"], default="first-person",
+    g.add_argument("--view", choices=["first-person", "topdown", "topdown-raw"],
+                   default="first-person",
                    help="maze: the paper's 3D frames, or the egocentric top-down window with "
-                   "3 discrete actions (the CPU rung, docs/results.md)")
+                   "3 discrete actions as frames or as a raw vector of cell colours (the CPU "
+                   "rungs, docs/results.md)")
     g.set_defaults(func=_generate)
 
     t = sub.add_parser("train", help="train a world model on a dataset")

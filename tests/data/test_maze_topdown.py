@@ -125,3 +125,15 @@ def test_dirs_are_clockwise_on_the_page():
     # heading h + 1 is h turned right: on the page (row down), east -> south -> west -> north
     assert [tuple(d) for d in DIRS] == [(0, 1), (1, 0), (0, -1), (-1, 0)]
     assert RIGHT != LEFT
+
+
+def test_raw_view_is_the_cell_colours_of_the_frames(tmp_path):
+    raw = ShardedDataset(generate_topdown(NAME, tmp_path / "r", progress=False, view="topdown-raw"))
+    img = ShardedDataset(generate_topdown(NAME, tmp_path / "i", progress=False, resolution=8))
+    spec = raw.manifest["spec"]
+    assert spec["obs_kind"] == "raw" and spec["obs_shape"] == [192] and spec["n_actions"] == 3
+    obs = raw.window(1, keys=["obs"])["obs"]
+    frames = img.window(1, keys=["frames"])["frames"]
+    np.testing.assert_array_equal(obs, frames.reshape(len(frames), -1).astype(np.float32) / 255)
+    with pytest.raises(DatasetError, match="view"):
+        generate_topdown(NAME, tmp_path / "x", progress=False, view="side")

@@ -25,14 +25,15 @@ from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dat
 from l2world.data.maze import NOISE_RANGE, SHARD_FRAMES, maze_name_from_args, trajectory_rng
 from l2world.data.maze_sets import get_spec, make_task, overlap_with_training_sets
 from l2world.data.pool import write_shards
-from l2world.data.spec import maze_spec
+from l2world.data.spec import DataSpec, maze_spec
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, free_cells
 from l2world.envs.maze.textures import make_textures
 from l2world.envs.maze.topdown import (N_ACTIONS, TopDownView, distance_field4, next_action,
                                        step_cell)
 
-VIEW = "topdown"
+VIEWS = ("topdown", "topdown-raw")  # frames [T, R, R, 3] uint8 / one vector per cell colour
 WINDOW = 8  # cells per side of the view
+RAW_MEAN, RAW_SCALE = 0.5, 0.3  # topdown-raw: obs = colour / 255 of each cell, normalised thus
 TEXTURE_SIZE = 64  # the 3D renderer's texture size; cell_px must divide it
 
 
@@ -103,7 +104,7 @@ def rollout(task: MazeTask, rng: np.random.Generator, traj_len: int, cell_px: in
     return out
 
 
-def generate_shard(name: str, seed: int, scale: float, resolution: int, start: int,
+def generate_shard(name: str, seed: int, scale: float, resolution: int, view: str, start: int,
                    stop: int) -> dict[str, np.ndarray]:
     spec = get_spec(name)
     _, traj_len = spec.sizes(scale)
@@ -113,6 +114,9 @@ def generate_shard(name: str, seed: int, scale: float, resolution: int, start: i
                      trajectory_rng(spec, seed, i), traj_len, resolution // WINDOW, textures)
              for i, e in zip(range(start, stop), env_index)]
     data = {k: np.stack([t[k] for t in trajs]) for k in trajs[0]}
+    if view == "topdown-raw":  # one pixel per cell: the frame's 8 x 8 cell colours as a vector
+        frames = data.pop("frames")
+        data["obs"] = frames.reshape(*frames.shape[:2], -1).astype(np.float32) / 255
     data["env_index"] = env_index.astype(np.int32)
     data["task_id"] = np.array([make_task(seed, spec.env_source, int(e), spec.maze_size).task_id
                                 for e in env_index], dtype="<U16")
@@ -121,9 +125,15 @@ def generate_shard(name: str, seed: int, scale: float, resolution: int, start: i
 
 def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                      workers: int = 1, resolution: int | None = None, progress: bool = True,
-                     shard_frames: int = SHARD_FRAMES) -> Path:
+                     shard_frames: int = SHARD_FRAMES, view: str = "topdown") -> Path:
     """Generate the named maze set in the top-down view into `out` (resumable, same bytes for
-    any `workers` or shard size). `resolution` = WINDOW x cell_px, 32 by default."""
+    any `workers` or shard size). `resolution` = WINDOW x cell_px, 32 by default.
+    ``view="topdown-raw"``: no frames; `obs` [T, 192] float32, the colour of each of the 8 x 8
+    cells in [0, 1] (a raw-vector set for `l2world-raw`: no VAE between the model and the map)."""
+    if view not in VIEWS:
+        raise DatasetError(f"view {view!r}: valid top-down views are {', '.join(VIEWS)}")
+    if view == "topdown-raw":
+        resolution = WINDOW
     spec = get_spec(name)
     if not (scale > 0 and np.isfinite(scale)):
         raise DatasetError(f"--scale must be a positive number, got {scale}")
@@ -138,11 +148,11 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
     n_traj = per_env * spec.n_envs
     info = {"spec": asdict(spec), "seed": seed, "scale": scale, "resolution": resolution,
             "traj_len": traj_len, "n_envs": spec.n_envs, "traj_per_env": per_env,
-            "n_trajectories": n_traj, "n_frames": n_traj * traj_len, "view": VIEW,
+            "n_trajectories": n_traj, "n_frames": n_traj * traj_len, "view": view,
             "window": WINDOW, "maze_size": spec.maze_size, "noise_range": list(NOISE_RANGE)}
     shard_traj = max(1, shard_frames // traj_len)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
-               "view": VIEW, "seed": seed, "scale": scale, "resolution": resolution,
+               "view": view, "seed": seed, "scale": scale, "resolution": resolution,
                "shard_traj": shard_traj, "env_set": spec.env_source, "maze_size": spec.maze_size}
     if begin_dataset(root, request):
         return root
@@ -152,20 +162,31 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
     overlap = overlap_with_training_sets(spec, seed, [t.task_id for t in tasks])
     if spec.unseen and any(overlap.values()):
         raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
-    shards, seconds = write_shards(root, generate_shard, (name, seed, scale, resolution), n_traj,
+    shards, seconds = write_shards(root, generate_shard, (name, seed, scale, resolution, view),
+                                   n_traj,
                                    shard_traj, traj_len, workers, progress,
                                    desc=f"generate {name} (top-down)", unit="frame")
     write_json_atomic(root / "manifest.json", {
         "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
         "split": spec.split, "l2world_version": __version__, "config": info,
         "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
-        "spec": maze_spec(resolution, n_actions=N_ACTIONS).to_dict(), "shards": shards,
+        "spec": _spec(view, resolution).to_dict(), "shards": shards,
         "generation_seconds": round(seconds, 3), "workers": workers,
     })
     return root
 
 
+def _spec(view: str, resolution: int) -> DataSpec:
+    if view == "topdown":
+        return maze_spec(resolution, n_actions=N_ACTIONS)
+    d = WINDOW * WINDOW * 3
+    return DataSpec("raw", "obs", (d,), "float32", N_ACTIONS, obs_mean=(RAW_MEAN,) * d,
+                    obs_scale=(RAW_SCALE,) * d)
+
+
 def generate_topdown_from_args(args) -> Path:
+    if getattr(args, "part", None):
+        raise DatasetError("--part: top-down sets are generated whole (256K frames take ~30 s)")
     return generate_topdown(maze_name_from_args(args), args.out, scale=args.scale,
                             seed=args.seed, workers=args.workers, resolution=args.resolution,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, view=args.view)
