@@ -48,7 +48,17 @@ def _image():
     return model, model.prepare_inputs(x)
 
 
-MODELS = {"l2world-raw": _raw, "l2world-image": _image}
+def _baseline(name):
+    """A baseline (models.dreamer, models.nwm) on the raw cart-pole inputs of `_raw`."""
+    def make():
+        _, x = _raw()
+        torch.manual_seed(0)
+        return build_model(tiny_config(name), cartpole_spec()).eval(), x
+    return make
+
+
+MODELS = {"l2world-raw": _raw, "l2world-image": _image, "dreamer": _baseline("dreamer"),
+          "nwm": _baseline("nwm")}
 
 
 def test_every_registered_model_is_covered():
