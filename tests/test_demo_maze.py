@@ -14,7 +14,7 @@ def test_scale_multiplies_frames_and_steps_and_is_checked():
     cpu = PLANS["cpu"]
     p = _scaled(cpu, 0.5)
     assert p.frames == cpu.many_envs * cpu.long_len  # never below one trajectory per env
-    assert "max_steps=300" in p.model_set and p.vae_steps == cpu.vae_steps // 2
+    assert "max_steps=125" in p.model_set and p.vae_steps == cpu.vae_steps // 2
     assert _scaled(cpu, 2).frames == 2 * cpu.frames
     with pytest.raises(DemoError, match="scale"):
         _scaled(PLANS["cpu"], 0)

@@ -64,8 +64,12 @@ class MazeDemoPlan:
 
 
 PLANS = {
-    "cpu": MazeDemoPlan("topdown", 9, 256, 4, 1000, 100, 256_000, 32, "cpu32", 1500, "maze-cpu",
-                        ("max_steps=600", "warmup_steps=50", "ckpt_every=100")),
+    # Sized for ~60 min on this 2-core CPU from measured stage times (not yet timed end to end):
+    # data ~1.5 min, VAE ~0.45 s/step quiet, encode ~2 min a set, maze-cpu ~2.2 s/step at 1
+    # thread, evaluation ~2-3 min per model and set. At this budget the models do not learn in
+    # context (docs/results.md, the top-down rung): the report says so beside the controls.
+    "cpu": MazeDemoPlan("topdown", 9, 256, 4, 1000, 100, 256_000, 32, "cpu32", 1000, "maze-cpu",
+                        ("max_steps=250", "warmup_steps=25", "ckpt_every=50")),
     # tests and smoke runs
     "tiny": MazeDemoPlan("topdown", 7, 4, 2, 40, 10, 320, 16, "tiny", 4, "maze-tiny", (),
                          restarts=(1, 10), restart_from=21, shuffle_contexts=(10, 20)),
