@@ -112,6 +112,8 @@ def test_transfer_chain_tiny(tmp_path, monkeypatch):
     md = (out / "report/report.md").read_text()
     assert all(f"| {m} |" in md for m in runs) and "| pretrained-f100 |" in (
         out / "transfer.md").read_text()
+    from PIL import Image
+    assert Image.open(out / "transfer.png").size[0] > 500  # the headline figure, readable
 
     def no_training(*a, **k):
         raise AssertionError("a finished stage was redone")

@@ -200,8 +200,40 @@ def run_transfer(cfg: TransferConfig, maze_run: str | Path, train_set: str | Pat
                "config": dataclasses.asdict(cfg), "runs": runs,
                "summary": summarise(results, cfg.early_t)}
     write_json_atomic(out / "transfer.json", summary)
+    plot_transfer(summary, out / "transfer.png")
     (out / "transfer.md").write_text(summary_markdown(summary))
     return out / "transfer.json"
+
+
+def plot_transfer(s: dict, path: Path) -> Path:
+    """Late one-step PSNR of pre-trained and scratch runs against the fraction of the
+    new-domain data, one panel per eval set, 95 % CI bars (the study's headline figure)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    runs = s["summary"]["runs"]
+    sets = sorted({r["dataset"] for r in runs})
+    fig, axes = plt.subplots(1, len(sets), figsize=(5 * len(sets), 3.6), squeeze=False)
+    for ax, d in zip(axes[0], sets):
+        for kind, colour in (("pretrained", "tab:blue"), ("scratch", "tab:red")):
+            rows = sorted((float(r["model"].split("-f", 1)[1]), r) for r in runs
+                          if r["dataset"] == d and r["model"].startswith(kind + "-"))
+            if rows:
+                x = [f for f, _ in rows]
+                ax.errorbar(x, [r["late"] for _, r in rows], [r["late_ci"] for _, r in rows],
+                            marker="o", capsize=3, color=colour, label=kind)
+        ax.set_xscale("log")
+        ax.set_xticks(x, [f"{v:g} %" for v in x])
+        ax.set_xlabel("new-domain training data (% of the set)")
+        ax.set_ylabel("one-step PSNR, late (dB)")
+        ax.set_title(d, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle("Transfer: maze pre-trained vs scratch (mean, 95 % CI over trajectories)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _per_trajectory(res: dict, sel: np.ndarray, early_t: int) -> dict[str, np.ndarray]:
@@ -258,7 +290,8 @@ def summary_markdown(s: dict) -> str:
     for r in s["summary"]["runs"]:
         lines.append(f"| {r['model']} | {r['dataset']} | {r['n_trajectories']} | "
                      f"{ci(r, 'early')} | {ci(r, 'late')} | {ci(r, 'gain')} |")
-    lines += ["", "Pre-trained minus scratch, paired by trajectory (dB):", "",
+    lines += ["", "![pre-trained vs scratch](transfer.png)", "",
+              "Pre-trained minus scratch, paired by trajectory (dB):", "",
               "| data | eval set | early | late | late - early | pre-trained better (late) |",
               "|---|---|---|---|---|---|"]
     for r in s["summary"]["paired"]:
