@@ -117,3 +117,14 @@ def test_loss_masks_the_kl_of_steps_after_an_episode_end():
 def test_bad_config_is_a_model_error(bad, match):
     with pytest.raises(ModelError, match=match):
         DreamerConfig(**{**TINY, **bad})
+
+
+def test_memory_features_are_the_deterministic_state():
+    m = tiny_model()
+    state = None
+    with torch.no_grad():
+        for x in steps():
+            _, state = m.step(x, state)
+    feats = m.memory_features(state)
+    assert set(feats) == {1} and feats[1].shape == (2, m.cfg.deter)
+    assert feats[1] is state[0] and feats[1].abs().sum() > 0  # it has moved from zeros

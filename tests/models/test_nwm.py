@@ -166,3 +166,14 @@ def test_forked_state_is_independent():
     fork = copy_state(state)
     m.step(xs[3], fork)
     assert all(torch.equal(a, b) for a, b in zip(state, predict(m, xs[:3])[1]))
+
+
+def test_memory_features_are_the_last_four_observations():
+    """diagnose memory-map reads the window: the last 4 inputs (model units), nothing older."""
+    m = tiny_model()
+    xs = steps(T=7)
+    _, state = predict(m, xs)
+    feats = m.memory_features(state)[1]
+    last4 = torch.stack([m._inputs(x)[0] for x in xs[-4:]], 1)  # [B, 4, O]
+    assert feats.shape == (2, 4 * last4.shape[-1])
+    torch.testing.assert_close(feats, last4.flatten(1))

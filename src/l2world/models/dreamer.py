@@ -162,6 +162,11 @@ class DreamerWorldModel(BaselineIO, WorldModel):
         y = self._decode(h, z_hat)
         return (y if self.latent else symexp(y)), (h, z_hat)
 
+    def memory_features(self, state) -> dict[int, torch.Tensor]:
+        """{1: the GRU's deterministic state h [B, D]}: the RSSM's only memory of the past
+        (the stochastic latent is re-drawn from h at every step)."""
+        return {1: state[0]}
+
     def as_input(self, pred, x_true: dict) -> dict:
         """The true action of t+1 and the decoded prediction (for a model that reads it); the
         "prior" mark makes ``step`` continue from the prior's latent, not from re-encoding."""

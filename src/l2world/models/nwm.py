@@ -179,5 +179,11 @@ class NWMWorldModel(BaselineIO, WorldModel):
                                    self.cfg.sample_steps, self.cfg.x0_clip)
         return pred, win
 
+    def memory_features(self, state) -> dict[int, torch.Tensor]:
+        """{1: the window's observations flattened [B, F * O]}: all the model keeps of the
+        past (for ``diagnose memory-map``, where it should separate mazes no better than the
+        last 4 frames do)."""
+        return {1: state[0].flatten(1)}
+
     def as_input(self, pred, x_true: dict) -> dict:
         return self.feedback(pred, x_true)
