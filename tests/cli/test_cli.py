@@ -82,7 +82,7 @@ def readme_commands():
         words = line.split("#", 1)[0].split()[1:]
         if not words:
             continue
-        cmd = words[:2] if words[0] in ("theory", "show") else words[:1]  # their own subparsers
+        cmd = words[:2] if words[0] in ("theory", "show", "diagnose") else words[:1]  # their own subparsers
         names = re.findall(r"--[a-z-]+", line.split("#", 1)[0])
         names += [c for group in re.findall(r"\{([^}]*)\}", line) for c in group.split(",")]
         out.append((cmd, names))
