@@ -111,6 +111,18 @@ def describe(spec: MazeSetSpec, seed: int, scale: float, resolution: int) -> dic
             "maze_size": spec.maze_size, "noise_range": list(NOISE_RANGE)}
 
 
+def write_tasks(root: Path, spec: MazeSetSpec, seed: int) -> dict[str, int]:
+    """Write the set's tasks.json; returns its env overlap with the training sets (refused for
+    an unseen set that overlaps). Shared by every view of the maze sets."""
+    tasks = [make_task(seed, spec.env_source, e, spec.maze_size) for e in range(spec.n_envs)]
+    write_json_atomic(root / "tasks.json", {"env_set": spec.env_source, "tasks": [
+        {"index": e, **t.to_dict()} for e, t in enumerate(tasks)]})
+    overlap = overlap_with_training_sets(spec, seed, [t.task_id for t in tasks])
+    if spec.unseen and any(overlap.values()):
+        raise DatasetError(f"{spec.name}: environments overlap a training set: {overlap}")
+    return overlap
+
+
 def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                   workers: int = 1, resolution: int | None = None, progress: bool = True,
                   shard_frames: int = SHARD_FRAMES, texture_filter: str = "mip",
@@ -144,12 +156,7 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
     if begin_dataset(root, request, mine) or (part and (root / part_file(part)).exists()):
         return root
 
-    tasks = [make_task(seed, spec.env_source, e, spec.maze_size) for e in range(spec.n_envs)]
-    write_json_atomic(root / "tasks.json", {"env_set": spec.env_source, "tasks": [
-        {"index": e, **t.to_dict()} for e, t in enumerate(tasks)]})
-    overlap = overlap_with_training_sets(spec, seed, [t.task_id for t in tasks])
-    if spec.unseen and any(overlap.values()):
-        raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
+    overlap = write_tasks(root, spec, seed)
 
     shards, seconds = write_shards(root, generate_shard,
                                    (name, seed, scale, resolution, texture_filter),

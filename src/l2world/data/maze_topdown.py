@@ -14,7 +14,6 @@ int16 (row, col, heading) of the frame, target [T] int16, collided [T] bool.
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +21,9 @@ import numpy as np
 from l2world import __version__
 from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
                                  write_json_atomic)
-from l2world.data.maze import NOISE_RANGE, SHARD_FRAMES, maze_name_from_args, trajectory_rng
-from l2world.data.maze_sets import get_spec, make_task, overlap_with_training_sets
+from l2world.data.maze import (NOISE_RANGE, SHARD_FRAMES, describe, maze_name_from_args,
+                               trajectory_rng, write_tasks)
+from l2world.data.maze_sets import get_spec, make_task
 from l2world.data.pool import write_shards
 from l2world.data.spec import DataSpec, maze_spec
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, free_cells
@@ -144,24 +144,15 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
         raise DatasetError(f"--resolution {resolution}: the top-down view needs {WINDOW} x "
                            f"cell_px with cell_px dividing {TEXTURE_SIZE} (8, 16, 32, 64, ...)")
     root = Path(out)
-    per_env, traj_len = spec.sizes(scale)
-    n_traj = per_env * spec.n_envs
-    info = {"spec": asdict(spec), "seed": seed, "scale": scale, "resolution": resolution,
-            "traj_len": traj_len, "n_envs": spec.n_envs, "traj_per_env": per_env,
-            "n_trajectories": n_traj, "n_frames": n_traj * traj_len, "view": view,
-            "window": WINDOW, "maze_size": spec.maze_size, "noise_range": list(NOISE_RANGE)}
+    info = {**describe(spec, seed, scale, resolution), "view": view, "window": WINDOW}
+    n_traj, traj_len = info["n_trajectories"], info["traj_len"]
     shard_traj = max(1, shard_frames // traj_len)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
                "view": view, "seed": seed, "scale": scale, "resolution": resolution,
                "shard_traj": shard_traj, "env_set": spec.env_source, "maze_size": spec.maze_size}
     if begin_dataset(root, request):
         return root
-    tasks = [make_task(seed, spec.env_source, e, spec.maze_size) for e in range(spec.n_envs)]
-    write_json_atomic(root / "tasks.json", {"env_set": spec.env_source, "tasks": [
-        {"index": e, **t.to_dict()} for e, t in enumerate(tasks)]})
-    overlap = overlap_with_training_sets(spec, seed, [t.task_id for t in tasks])
-    if spec.unseen and any(overlap.values()):
-        raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
+    overlap = write_tasks(root, spec, seed)
     shards, seconds = write_shards(root, generate_shard, (name, seed, scale, resolution, view),
                                    n_traj,
                                    shard_traj, traj_len, workers, progress,
