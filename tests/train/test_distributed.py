@@ -26,9 +26,14 @@ def _free_port() -> int:
 
 
 @pytest.mark.slow
-def test_two_ranks_match_one_process(tmp_path):
+@pytest.mark.parametrize("model", ["l2world-raw", "dreamer", "nwm"])
+def test_two_ranks_match_one_process(tmp_path, model):
+    """Parameters identical on both ranks after every step, for every model family; for the
+    deterministic l2world-raw also the same losses and weights as one process. (The baselines
+    draw noise per sample, latents or diffusion steps, so a rank's half batch draws other noise
+    than the same samples in one process: equal only in distribution.)"""
     data = tiny_dataset(tmp_path)
-    single = train(tiny_config(**CFG), data, tmp_path / "single", progress=False)
+    single = train(tiny_config(model, **CFG), data, tmp_path / "single", progress=False)
     script = tmp_path / "ddp.py"
     script.write_text(textwrap.dedent(f"""
         import json, sys
@@ -50,7 +55,7 @@ def test_two_ranks_match_one_process(tmp_path):
             return built["m"]
         tr.build_model = spy
         model_params = lambda: built["m"].parameters()
-        train(tiny_config(**{CFG!r}), {str(data)!r}, {str(tmp_path / 'ddp')!r},
+        train(tiny_config({model!r}, **{CFG!r}), {str(data)!r}, {str(tmp_path / 'ddp')!r},
               progress=False, on_step=hook)
         if dist.is_initialized():
             raise SystemExit("process group left open")
@@ -65,6 +70,8 @@ def test_two_ranks_match_one_process(tmp_path):
     for rank in (0, 1):
         checks = json.loads((tmp_path / f"checks{rank}.json").read_text())
         assert checks == [True] * CFG["max_steps"]
+    if model != "l2world-raw":
+        return
     rows = lambda run: [json.loads(line)["loss"]  # noqa: E731
                         for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows(tmp_path / "ddp") == pytest.approx(rows(single), rel=1e-4)
