@@ -41,6 +41,15 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     assert {"psnr", "psnr_copy_last", "psnr_vae"} <= metrics
     assert {"psnr@w1", "psnr@w10"} <= metrics, metrics  # the horizon control
     assert len(list(res.glob("diagnose-shuffle*.json"))) == 3
+    md = (out / "report" / "report.md").read_text()
+    assert "Baselines in this report: dreamer, nwm. The paper's expectation" in md
     html = (out / "report" / "report.html").read_text()
+    assert "paper&#x27;s expectation" in html or "paper's expectation" in html
     assert "<img" in html and re.search(r"shuffle", html, re.I)
     assert "done; report:" in capsys.readouterr().out
+
+
+def test_baseline_note_only_where_a_baseline_is():
+    from l2world.report.report import baseline_note
+    assert baseline_note({"l2world-image", "l2world-raw"}) == []
+    assert "fall behind it as T grows" in baseline_note({"nwm", "l2world-image"})[0]

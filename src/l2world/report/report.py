@@ -4,6 +4,8 @@ whose ``l2world diagnose`` results lie in the results directories (``report/diag
 
 from __future__ import annotations
 
+import json
+
 from pathlib import Path
 
 import matplotlib
@@ -242,6 +244,30 @@ def k_step_figures(res: dict, out: Path, metric: str) -> list[str]:
     return md + [" ".join(figures), ""]  # one paragraph: side by side where there is room
 
 
+BASELINES = ("dreamer", "nwm")
+
+
+def model_names_of(files) -> set[str]:
+    """The registered model names behind results files (from their evaluation sidecars)."""
+    names = set()
+    for f in map(Path, files):
+        side = f.with_name(f.name.split(".")[0] + ".json")
+        if side.is_file():
+            names.add(json.loads(side.read_text()).get("model_name", ""))
+    return names
+
+
+def baseline_note(names: set[str]) -> list[str]:
+    """The paper's expectation, stated where the report holds a baseline beside L2World."""
+    found = sorted(n for n in names if n in BASELINES)
+    if not found:
+        return []
+    return [f"Baselines in this report: {', '.join(found)}. The paper's expectation (Sec. 4.2): "
+            "they are competitive with L2World at small T and fall behind it as T grows, "
+            "because Dreamer's recurrent latent and NWM's 4-frame window cannot use long "
+            "context; compare the curves above.", ""]
+
+
 def report(results, out: str | Path, metric: str | None = None) -> Path:
     """Figures and a Markdown table from results files; ``metric`` None picks the error metric
     the results hold (mse for the world models, tv for the theory lab)."""
@@ -262,6 +288,7 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
           "Built from: " + ", ".join(f"`{f}`" for f in files), "",
           f"{what}; mean ± 95% CI over environments.", "",
           "![error vs context](error_vs_context.png)", "", table(res, metric), ""]
+    md += baseline_note(model_names_of(files))
     for m, (label, _) in REFERENCES.get(metric, {}).items():
         if m in present:
             md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]
