@@ -14,7 +14,7 @@ def test_scale_multiplies_frames_and_steps_and_is_checked():
     cpu = PLANS["cpu"]
     p = _scaled(cpu, 0.5)
     assert p.frames == cpu.many_envs * cpu.long_len  # never below one trajectory per env
-    assert "max_steps=125" in p.model_set and p.vae_steps == cpu.vae_steps // 2
+    assert "max_steps=140" in p.model_set and p.vae_steps == cpu.vae_steps // 2
     assert _scaled(cpu, 2).frames == 2 * cpu.frames
     with pytest.raises(DemoError, match="scale"):
         _scaled(PLANS["cpu"], 0)
@@ -30,7 +30,8 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     res = out / "results"
     files = sorted(p.name for p in res.glob("*.parquet"))
     # every model on the unseen set and on its own seen set
-    for run, seen in (("many", "seen-many"), ("few", "seen-few"), ("short", "seen-many")):
+    for run, seen in (("many", "seen-many"), ("few", "seen-few"), ("short", "seen-many"),
+                      ("many", "seen-few"), ("short", "seen-few")):
         assert any(f.startswith(f"{run}__eval-unseen") for f in files), files
         seen_name = json.loads((out / "data" / seen / "manifest.json").read_text())["name"]
         assert any(f.startswith(f"{run}__{seen_name}__") for f in files), files
@@ -38,10 +39,19 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
         assert any(f.startswith(f"{base}-many__eval-unseen") for f in files), files
     metrics = set(pq.read_table(next(res.glob("many__eval-unseen*.parquet")),
                                 columns=["metric"]).to_pydict()["metric"])
-    assert {"psnr", "psnr_copy_last", "psnr_vae"} <= metrics
-    assert {"psnr@w1", "psnr@w10"} <= metrics, metrics  # the horizon control
+    assert {"mse", "mse_copy_last"} <= metrics  # raw top-down cells: no VAE, copy-last scored
+    assert {"mse@w1", "mse@w10"} <= metrics, metrics  # the horizon control
+    assert not (out / "vae").exists()
     assert len(list(res.glob("diagnose-shuffle*.json"))) == 3
+    maps = [json.loads(f.read_text()) for f in res.glob("diagnose-memory-map*.json")]
+    assert sorted(m["run"] for m in maps) == ["few", "many"]
+    assert all(m["dataset"].startswith("eval-homogeneous-") and len(set(m["env_id"])) == 4
+               for m in maps)
+    assert json.loads((res / "demo-maze.json").read_text())["runs"]["few"] == "few"
     md = (out / "report" / "report.md").read_text()
+    assert "## The paper's maze findings at this budget" in md
+    assert "the larger preset, `l2world demo maze --plan paper`" in md or "shown" in md
+    assert "gain of the full context" in md  # the horizon control next to the findings
     assert "Baselines in this report: dreamer, nwm. The paper's expectation" in md
     html = (out / "report" / "report.html").read_text()
     assert "paper&#x27;s expectation" in html or "paper's expectation" in html

@@ -137,6 +137,9 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--maze-size", type=int, help="maze, custom set: grid side N (odd, default 15)")
     g.add_argument("--eval-seen-of", metavar="NAME", help="maze: the seen-env eval set of NAME")
     g.add_argument("--eval-unseen-of", metavar="NAME", help="maze: the unseen eval set of NAME")
+    g.add_argument("--eval-homogeneous-of", metavar="NAME",
+                   help="maze, custom sets: 4 new mazes alike in all but topology, 3 "
+                   "trajectories each (the memory map's set)")
     g.add_argument("--texture-filter", choices=["mip", "nearest"], default="mip",
                    help="maze: texture lookup, mip (filtered, default) or nearest (unfiltered)")
     g.add_argument("--part", metavar="I/N", help="maze: write only part I of N (1-based), "
@@ -146,6 +149,9 @@ def parser() -> argparse.ArgumentParser:
                    help="maze: the paper's 3D frames, or the egocentric top-down window with "
                    "3 discrete actions as frames or as a raw vector of cell colours (the CPU "
                    "rungs, docs/results.md)")
+    g.add_argument("--window", type=int, default=None, metavar="CELLS",
+                   help="maze, top-down views: cells per side of the window (default 8); a "
+                   "smaller window in a larger maze leaves more of the map to memory")
     g.set_defaults(func=_generate)
 
     t = sub.add_parser("train", help="train a world model on a dataset")
@@ -224,14 +230,16 @@ def parser() -> argparse.ArgumentParser:
     d.add_argument("--eval-scale", type=float, default=0.5, help="cart-pole: evaluation-set scale")
     d.add_argument("--preset", nargs="+", default=None,
                    help="cart-pole: model presets (default: cartpole cpu)")
-    d.add_argument("--plan", default="cpu", choices=["cpu", "paper", "tiny"],
-                   help="maze: cpu (top-down rung, this machine) or paper (first-person, GPU)")
+    d.add_argument("--plan", default="cpu", choices=["cpu", "paper", "tiny", "tiny-frames"],
+                   help="maze: cpu (the top-down rung as raw cells, this machine), paper "
+                   "(first-person, GPU), tiny / tiny-frames (smoke runs)")
     d.add_argument("--threads", type=int, default=1, help="maze: torch threads per stage")
     d.add_argument("--with-baselines", action="store_true",
                    help="maze: also train and evaluate the dreamer and nwm baselines")
     d.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--workers", type=int, default=2)
+    d.add_argument("--workers", type=int, default=2,
+                   help="processes: data generation, and maze: models trained side by side")
     d.set_defaults(func=_demo)
 
     b = sub.add_parser("bench", help="benchmarks; print and write JSON")

@@ -4,23 +4,34 @@ Stages, each resumed when re-run (a killed demo continues where it stopped):
 1. data: a "many" set (many mazes) and a "few" set (4 mazes) of long trajectories and a "short"
    set (the many mazes, trajectories 10x shorter), all with the same number of frames; the
    unseen and seen evaluation sets of the many set and the seen set of the few set;
-2. stage 1: one VAE on the many set (every model predicts in the same latent space);
-3. the latent stores of the three training sets; 4. one `l2world-image` model per set;
-5. evaluation of every model on every evaluation set with the horizon control (the model
-   restarted w steps back, w in `restarts`), the context-shuffle diagnostic;
-   `with_baselines`: the Dreamer RSSM and NWM (`models.dreamer`, `models.nwm`) trained on the
-   many set with the same preset, steps and data, evaluated beside it;
-6. the report (report.html) over all of it.
+2. (frames only) stage 1: one VAE on the many set, so that every model predicts in the same
+   latent space, and the latent stores of the three training sets;
+3. one world model per training set (`l2world-raw` on the top-down cell vectors of the CPU
+   plan, `l2world-image` on frames), `workers` of them at a time in their own processes;
+4. evaluation of every model on the unseen set and on the few set's mazes (and the many set's
+   on its own), with the horizon control (the model restarted w steps back, w in `restarts`);
+   the context-shuffle diagnostic of the EL model (many, unseen) and the ER model (few, its
+   own mazes), and the memory map of both on 4 unseen mazes alike in all but topology
+   (the paper's appendix C); `with_baselines`: the Dreamer RSSM and NWM (`models.dreamer`, `models.nwm`)
+   trained on the many set with the same preset, steps and data, evaluated beside it;
+5. the report (report.html) over all of it, with the paper's findings checked one by one
+   (`eval.findings`, from the `demo-maze.json` written beside the results) next to the
+   controls.
 
-Plans: `cpu` runs on this 2-core machine in the top-down view (`envs.maze.topdown`, the CPU rung:
-first-person frames showed no in-context learning at this budget, docs/results.md); `paper` is
-the first-person version at a GPU's budget (the same code path; sizes in PLANS). `--scale`
-multiplies the training-set frames and the training steps.
+Plans: `cpu` runs on this 2-core machine in the top-down view as raw cell colours
+(`envs.maze.topdown`, the CPU rung: first-person frames and top-down frames through a VAE
+showed no in-context learning at this budget, docs/results.md), 15 x 15 mazes seen through a
+5 x 5 window, so that most of a maze is out of sight at any time; `paper` is the first-person
+version at a GPU's budget (the same code path; sizes in PLANS). `--scale` multiplies the
+training-set frames and the training steps.
 """
 
 from __future__ import annotations
 
+import functools
+import multiprocessing as mp
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -28,8 +39,10 @@ from l2world.data.maze import generate_maze
 from l2world.data.maze_sets import custom_name, eval_name
 from l2world.data.maze_topdown import generate_topdown
 from l2world.errors import L2WorldError
+from l2world.eval.diagnose.memory import MemoryConfig, diagnose_memory
 from l2world.eval.diagnose.shuffle import ShuffleConfig, diagnose_shuffle
 from l2world.eval.evaluate import evaluate
+from l2world.eval.findings import write_roles
 from l2world.config import build
 from l2world.report.report import report
 from l2world.train.config import build_run_config
@@ -46,7 +59,7 @@ class DemoError(L2WorldError, ValueError):
 
 @dataclass(frozen=True)
 class MazeDemoPlan:
-    view: str  # "topdown" (the CPU rung) or "first-person"
+    view: str  # "topdown-raw" (the CPU rung), "topdown" (frames) or "first-person"
     maze_size: int  # grid side of every maze
     many_envs: int
     few_envs: int
@@ -54,28 +67,38 @@ class MazeDemoPlan:
     short_len: int  # of the short set
     frames: int  # per training set
     resolution: int
-    vae_preset: str
+    vae_preset: str  # frames only
     vae_steps: int
-    model_preset: str
+    model: str  # the world model trained on each set
+    model_presets: tuple[str, ...]
     model_set: tuple[str, ...]  # overrides of the model preset (key=value)
+    window: int = 8  # top-down views: cells per side of the window
     restarts: tuple[int, ...] = (1, 10, 100)  # the horizon control's w
     restart_from: int = 101  # positions t >= this get the control
     shuffle_contexts: tuple[int, ...] = (100, 500)
+    eval_batch: int = 16
 
 
 PLANS = {
-    # Sized for ~60 min on this 2-core CPU from measured stage times (not yet timed end to end):
-    # data ~1.5 min, VAE ~0.45 s/step quiet, encode ~2 min a set, maze-cpu ~2.2 s/step at 1
-    # thread, evaluation ~2-3 min per model and set. At this budget the models do not learn in
-    # context (docs/results.md, the top-down rung): the report says so beside the controls.
-    "cpu": MazeDemoPlan("topdown", 9, 256, 4, 1000, 100, 256_000, 32, "cpu32", 1000, "maze-cpu",
-                        ("max_steps=250", "warmup_steps=25", "ckpt_every=50")),
+    # ~60 min on this 2-core CPU (timed from nothing in docs/results.md, "l2world demo maze"):
+    # data ~1 min, then two models at a time at 1 thread each, ~3.8 s/step (batch 16 x 1000
+    # steps), evaluations and diagnostics as the models finish.
+    "cpu": MazeDemoPlan("topdown-raw", 15, 256, 4, 1000, 100, 256_000, 5, "", 0, "l2world-raw",
+                        ("maze-raw-cpu",), ("max_steps=280", "ckpt_every=70"), window=5),
     # tests and smoke runs
-    "tiny": MazeDemoPlan("topdown", 7, 4, 2, 40, 10, 320, 16, "tiny", 4, "maze-tiny", (),
+    "tiny": MazeDemoPlan("topdown-raw", 7, 4, 2, 40, 10, 320, 5, "", 0, "l2world-raw",
+                         ("tiny",), ("seq_len=0", "segment_len=20", "max_steps=4"), window=5,
                          restarts=(1, 10), restart_from=21, shuffle_contexts=(10, 20)),
+    # the same in frames through a VAE (the rung below the paper's view; tests and probes)
+    "tiny-frames": MazeDemoPlan("topdown", 7, 4, 2, 40, 10, 320, 16, "tiny", 4, "l2world-image",
+                                ("maze-tiny",), (), restarts=(1, 10), restart_from=21,
+                                shuffle_contexts=(10, 20)),
     "paper": MazeDemoPlan("first-person", 15, 32_768, 128, 10_000, 1000, 320_000_000, 128,
-                          "maze-paper", 0, "maze-paper", ()),
+                          "maze-paper", 0, "l2world-image", ("maze-paper",), ()),
 }
+NOT_SHOWN_NOTE = ("This is the CPU rung (docs/results.md: why, and what was tried); the "
+                  "larger preset, `l2world demo maze --plan paper` (first-person 128 x 128 "
+                  "frames, 32K mazes, the paper's model size), is the one to run on a GPU.")
 
 
 def _scaled(plan: MazeDemoPlan, scale: float) -> MazeDemoPlan:
@@ -95,6 +118,50 @@ def _scaled(plan: MazeDemoPlan, scale: float) -> MazeDemoPlan:
 BASELINES = ("dreamer", "nwm")  # trained on the many set with the same preset and budget
 
 
+def _job(fn_name: str, args: tuple, kwargs: dict):
+    """Run one stage in a worker process (spawned: no torch threads shared with the parent)."""
+    import torch
+    torch.set_num_threads(1)
+    fns = {"train": train, "evaluate": evaluate, "shuffle": diagnose_shuffle,
+           "memory": diagnose_memory}
+    fns[fn_name](*args, **kwargs)
+
+
+class _Stages:
+    """Stages in `workers` processes, in submission order; serial (in this process) at 1."""
+
+    def __init__(self, workers: int, log):
+        self.log = log
+        self.pool = (ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+                     if workers > 1 else None)
+        self.futures = {}
+
+    def submit(self, label: str, fn_name: str, *args, **kwargs):
+        if self.pool is None:
+            _job(fn_name, args, kwargs)
+            self.log(label)
+            return None
+        if "progress" in kwargs:  # two bars from two processes would overwrite each other
+            kwargs["progress"] = False
+        f = self.pool.submit(_job, fn_name, args, kwargs)
+        self.futures[f] = label
+        return f
+
+    def done(self):
+        """Yield the labels of finished stages as they finish (a failed stage raises)."""
+        while self.futures:
+            for f in as_completed(list(self.futures)):
+                label = self.futures.pop(f)
+                f.result()
+                self.log(label)
+                yield label
+                break
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+
+
 def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1.0,
               overrides=(), seed: int = 0, workers: int = 2, threads: int = 1,
               with_baselines: bool = False, progress: bool = True) -> Path:
@@ -107,57 +174,83 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     def log(msg):
         print(f"[demo maze] {msg} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
-    gen = generate_topdown if p.view == "topdown" else generate_maze
+    topdown = p.view.startswith("topdown")
+    if topdown:
+        gen = functools.partial(generate_topdown, view=p.view, window=p.window)
+    else:
+        gen = generate_maze
     names = {"many": custom_name(p.many_envs, p.long_len, p.frames, p.maze_size),
              "few": custom_name(p.few_envs, p.long_len, p.frames, p.maze_size),
              "short": custom_name(p.many_envs, p.short_len, p.frames, p.maze_size)}
     evals = {"unseen": eval_name(names["many"], "unseen"),
              "seen-many": eval_name(names["many"], "seen"),
-             "seen-few": eval_name(names["few"], "seen")}
-    data = {k: gen(n, out / "data" / k, seed=seed, workers=workers, resolution=p.resolution,
+             "seen-few": eval_name(names["few"], "seen"),
+             "homogeneous": eval_name(names["many"], "homogeneous")}
+    data = {k: gen(n, out / "data" / k, seed=seed, workers=workers,
+                   resolution=None if p.view == "topdown-raw" else p.resolution,
                    progress=progress) for k, n in {**names, **evals}.items()}
     log("data ready")
 
-    vae_set = [f"threads={threads}"] + ([f"max_steps={p.vae_steps}"] if p.vae_steps else [])
-    vae = train_vae(build(VAETrainConfig, VAE_PRESETS, [p.vae_preset], vae_set), data["many"],
-                    out / "vae", progress=progress)
-    log("VAE trained")
-    lat = {k: encode_dataset(vae, data[k], out / "latents" / k, progress=progress,
-                             threads=threads) for k in names}
-    log("latents encoded")
+    if p.view == "topdown-raw":  # raw vectors: the model reads the cells, no VAE between
+        lat = {k: data[k] for k in names}
+    else:
+        vae_set = [f"threads={threads}"] + ([f"max_steps={p.vae_steps}"] if p.vae_steps else [])
+        vae = train_vae(build(VAETrainConfig, VAE_PRESETS, [p.vae_preset], vae_set),
+                        data["many"], out / "vae", progress=progress)
+        log("VAE trained")
+        lat = {k: encode_dataset(vae, data[k], out / "latents" / k, progress=progress,
+                                 threads=threads) for k in names}
+        log("latents encoded")
 
-    cfg = build_run_config("l2world-image", [p.model_preset],
-                           [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
-                            *overrides])
-    runs = {}
-    for k in names:
-        runs[k] = train(cfg, lat[k], out / "runs" / k, progress=progress)
-        log(f"trained {k}")
-    baselines = {}
-    for name in BASELINES if with_baselines else ():
-        bcfg = build_run_config(name, [p.model_preset],
+    def config(model):
+        return build_run_config(model, list(p.model_presets),
                                 [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
                                  *overrides])
-        baselines[name] = train(bcfg, lat["many"], out / "runs" / f"{name}-many",
-                                progress=progress)
-        log(f"trained {name} on the many set")
 
+    runs = {k: (out / "runs" / k, config(p.model), lat[k]) for k in names}
+    for name in BASELINES if with_baselines else ():
+        runs[f"{name}-many"] = (out / "runs" / f"{name}-many", config(name), lat["many"])
     res = out / "results"
-    for k, run in runs.items():
-        for e in evals:
-            if e == "seen-few" and k != "few" or e == "seen-many" and k == "few":
-                continue  # each model's own seen set, and the unseen set for all
-            evaluate(run, data[e], res, batch_size=16, restarts=p.restarts,
-                     restart_t_min=p.restart_from, threads=threads, progress=progress)
-    for run in baselines.values():
-        for e in ("unseen", "seen-many"):
-            evaluate(run, data[e], res, batch_size=16, restarts=p.restarts,
-                     restart_t_min=p.restart_from, threads=threads, progress=progress)
-    log("evaluated (with the horizon control)")
+    # which evaluation sets each run is scored on: the unseen mazes and the few set's mazes for
+    # all (finding 4 compares them there), the many set's seen mazes for the runs trained on them
+    scored = {k: ("unseen", "seen-few") + (("seen-many",) if k != "few" else ()) for k in runs}
+    shuffles = {"many": ("unseen",), "few": ("seen-few", "unseen")}
+    ev = dict(batch_size=p.eval_batch, restarts=p.restarts, restart_t_min=p.restart_from,
+              threads=threads, progress=progress)
     shuffle = ShuffleConfig(contexts=p.shuffle_contexts, seed=seed)
-    for k, e in (("many", "unseen"), ("few", "unseen"), ("few", "seen-few")):
-        diagnose_shuffle(runs[k], data[e], res, shuffle, threads=threads)
-    log("shuffle diagnostic done")
+    stages = _Stages(workers, log)
+    try:
+        for k, (run_dir, cfg, d) in runs.items():
+            stages.submit(f"trained {k}", "train", cfg, d, run_dir, progress=progress)
+        serial = stages.pool is None
+        pending = list(runs) if serial else []  # serial: every run is trained by now
+        labels = iter(()) if serial else stages.done()
+        while True:
+            for k in pending:  # a trained model's evaluations and diagnostics
+                run_dir = runs[k][0]
+                for e in scored[k]:
+                    stages.submit(f"evaluated {k} on {e}", "evaluate", run_dir, data[e], res,
+                                  **ev)
+                for e in shuffles.get(k, ()):
+                    stages.submit(f"shuffle diagnostic of {k} on {e}", "shuffle", run_dir,
+                                  data[e], res, shuffle, threads=threads)
+                if k in shuffles:  # the memory map on 4 mazes alike in all but topology
+                    stages.submit(f"memory map of {k}", "memory", run_dir,
+                                  data["homogeneous"], res, MemoryConfig(seed=seed),
+                                  threads=threads)
+            pending = []
+            label = next(labels, None)
+            if label is None:
+                break
+            if label.startswith("trained "):
+                pending = [label[len("trained "):]]
+    finally:
+        stages.close()
+    log("evaluated (with the horizon control), shuffled and mapped")
+    write_roles(res, {"plan": plan, "scale": scale, "view": p.view, "late": p.restart_from,
+                      "runs": {k: k for k in names},
+                      "eval_sets": {e: n for e, n in evals.items()},
+                      "note": NOT_SHOWN_NOTE if plan != "paper" else ""})
     md = report([res], out / "report")
     log(f"done; report: {md.with_suffix('.html')} (and {md})")
     return md.with_suffix(".html")

@@ -137,3 +137,56 @@ def test_raw_view_is_the_cell_colours_of_the_frames(tmp_path):
     np.testing.assert_array_equal(obs, frames.reshape(len(frames), -1).astype(np.float32) / 255)
     with pytest.raises(DatasetError, match="view"):
         generate_topdown(NAME, tmp_path / "x", progress=False, view="side")
+
+
+def test_window_option_sizes_the_view_and_is_part_of_the_request(tmp_path):
+    raw = ShardedDataset(generate_topdown(NAME, tmp_path / "w5", progress=False,
+                                          view="topdown-raw", window=5))
+    spec = raw.manifest["spec"]
+    assert spec["obs_shape"] == [75] and raw.manifest["config"]["window"] == 5
+    assert spec["extra"]["references"] == ["copy_last"]  # the evaluator scores copy-last too
+    obs = raw.window(2, keys=["obs"])["obs"]
+    one = ShardedDataset(generate_topdown(NAME, tmp_path / "p5", progress=False, window=5,
+                                          resolution=5))  # one pixel per cell
+    frames = one.window(2, keys=["frames"])["frames"]
+    np.testing.assert_array_equal(obs, frames.reshape(len(frames), -1).astype(np.float32) / 255)
+    frames = ShardedDataset(generate_topdown(NAME, tmp_path / "f5", progress=False, window=5))
+    assert frames.manifest["spec"]["obs_shape"] == [20, 20, 3]  # 4 px per cell by default
+    f = frames.window(2, keys=["frames"])["frames"]
+    np.testing.assert_array_equal(f[:, ::4, ::4], one.window(2, keys=["frames"])["frames"])
+    with pytest.raises(DatasetError):  # the same directory with another window is refused
+        generate_topdown(NAME, tmp_path / "w5", progress=False, view="topdown-raw", window=6)
+    with pytest.raises(DatasetError, match="--window must lie"):
+        generate_topdown(NAME, tmp_path / "x", progress=False, window=2)
+
+
+def test_cli_window(tmp_path):
+    from l2world.cli import main
+    main(["generate", "maze", "--view", "topdown-raw", "--window", "3", "--envs", "4",
+          "--traj-len", "60", "--frames", "240", "--maze-size", "9", "--out", str(tmp_path / "c"),
+          "--no-progress"])
+    assert ShardedDataset(tmp_path / "c").manifest["spec"]["obs_shape"] == [27]
+
+
+def test_homogeneous_eval_set_differs_only_in_topology(tmp_path):
+    import json
+
+    from l2world.data.maze_sets import eval_name, get_spec
+    name = eval_name(NAME, "homogeneous")
+    spec = get_spec(name)
+    assert (spec.n_envs, spec.traj_per_env, spec.unseen) == (4, 3, True)
+    ds = ShardedDataset(generate_topdown(name, tmp_path / "h", progress=False, view="topdown-raw",
+                                         window=5))
+    assert ds.manifest["config"]["n_trajectories"] == 12
+    env = np.concatenate([ds.window(i, keys=["env_index"])["env_index"].reshape(-1)[:1]
+                          for i in range(12)])
+    assert sorted(np.bincount(env).tolist()) == [3, 3, 3, 3]
+    tasks = json.loads((tmp_path / "h" / "tasks.json").read_text())["tasks"]
+    keys = [k for k in tasks[0] if k not in ("index", "grid", "task_id", "wall_texture",
+                                              "objects", "start", "seed")]
+    for t in tasks[1:]:  # everything but the topology (and what follows it) is the same
+        assert {k: t[k] for k in keys} == {k: tasks[0][k] for k in keys}
+    assert len({json.dumps(t["grid"]) for t in tasks}) == 4
+    assert ds.manifest["env_overlap_with_training_sets"]  # checked against the training sets
+    with pytest.raises(DatasetError, match="custom sets"):
+        eval_name("cpu-few-l", "homogeneous")

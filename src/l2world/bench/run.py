@@ -46,8 +46,11 @@ def bench_generate(name: str = "8k-envs-scope12", scale: float = 1.0, workers: i
             "seconds": round(seconds, 2), "steps_per_s": round(steps / seconds), "bytes": size}
 
 
-def bench_maze_generate(name: str = "cpu-few-l", scale: float = 0.4, workers: int = 2) -> dict:
-    """End-to-end maze data generation (oracle, dynamics, rendering, writing, checksums)."""
+def bench_maze_generate(name: str = "cpu-few-l", scale: float = 1.0, workers: int = 2) -> dict:
+    """End-to-end maze data generation (oracle, dynamics, rendering, writing, checksums), the
+    whole command from its first line: at scale 1, 100K frames at 32x32, so that the ~2 s each
+    worker spends starting (imports, loading numba's cached kernels, the texture bank) weighs
+    as it does on a real set (docs/maze-datasets.md#throughput)."""
     from l2world.data.maze import generate_maze
     load = os.getloadavg()[0]  # the machine is shared: the 1-minute load before and after
     seconds, config, size = _timed_generate(generate_maze, name, scale, workers)
@@ -109,8 +112,7 @@ def run_bench(what: str, args) -> dict:
         result.update(bench_train([p for i in args.preset for p in i.split(",")], args.steps,
                                   modes))
     elif what == "maze-generate":
-        result.update(bench_maze_generate(scale=args.scale if args.scale != 1.0 else 0.4,
-                                          workers=args.workers))
+        result.update(bench_maze_generate(scale=args.scale, workers=args.workers))
     elif what == "maze":
         from l2world.bench.maze_render import bench_maze_render
         result.update(bench_maze_render())

@@ -183,13 +183,14 @@ def maze_name_from_args(args) -> str:
     a training set's name."""
     sizes = (args.envs, args.traj_len, args.frames)
     maze_size = getattr(args, "maze_size", None)
-    evals = [(w, n) for w in ("seen", "unseen") if (n := getattr(args, f"eval_{w}_of", None))]
+    evals = [(w, n) for w in ("seen", "unseen", "homogeneous")
+             if (n := getattr(args, f"eval_{w}_of", None))]
     given = [bool(args.dataset), any(v is not None for v in sizes) or maze_size is not None,
              bool(evals)]
     if sum(given) != 1 or len(evals) > 1:
         raise DatasetError("give exactly one of: --dataset NAME; --envs, --traj-len, --frames "
                            "(and optionally --maze-size); --eval-seen-of NAME; "
-                           "--eval-unseen-of NAME")
+                           "--eval-unseen-of NAME; --eval-homogeneous-of NAME")
     if evals:
         which, of = evals[0]
         return eval_name(of, which)

@@ -13,6 +13,13 @@ Names (grammar in docs/maze-datasets.md)::
     custom-e<E>-n<N>-l<L>-f<F>           training: E envs, N x N grids, L-step trajectories, F frames
     eval-seen-custom-e<E>-n<N>-l<L>      16 trajectories over the first min(E, 16) of its envs
     eval-unseen-custom-e<E>-n<N>-l<L>    16 new N x N envs, one L-step trajectory each
+    eval-homogeneous-custom-e<E>-n<N>-l<L>
+                                         4 new homogeneous N x N envs (everything but the
+                                         topology fixed), 3 L-step trajectories each: the
+                                         memory map's set (paper appendix C)
+
+Homogeneous envs come from streams named ``homog-...``: `make_task` samples them with
+``MazeSamplerConfig(homogeneous=True)`` (range midpoints, wall texture 0, ground 1, ceiling 2).
 """
 
 from __future__ import annotations
@@ -30,6 +37,8 @@ from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, sample_task
 MAZE_SIZE = MazeSamplerConfig().n  # the paper sampler's grid side (15)
 CUSTOM_ENVS_CHECKED = 1024  # custom-stream envs every unseen set is checked against, at least
 CUSTOM_EVAL = 16  # trajectories of a custom set's eval sets (as the cpu presets')
+HOMOGENEOUS = (4, 3)  # envs, trajectories per env of an eval-homogeneous set (the paper's 4 x 3)
+HOMOGENEOUS_STREAM = "homog-"  # env streams sampled homogeneous
 
 
 @dataclass(frozen=True)
@@ -85,7 +94,7 @@ def _presets() -> dict[str, MazeSetSpec]:
 SETS: dict[str, MazeSetSpec] = _presets()
 
 _CUSTOM = re.compile(r"^custom-e(\d+)-n(\d+)-l(\d+)-f(\d+)$")
-_CUSTOM_EVAL = re.compile(r"^eval-(seen|unseen)-custom-e(\d+)-n(\d+)-l(\d+)$")
+_CUSTOM_EVAL = re.compile(r"^eval-(seen|unseen|homogeneous)-custom-e(\d+)-n(\d+)-l(\d+)$")
 
 
 def _check_sizes(n_envs: int, maze_size: int, traj_len: int, frames: int = 1) -> None:
@@ -104,13 +113,17 @@ def custom_name(n_envs: int, traj_len: int, frames: int, maze_size: int = MAZE_S
 
 
 def eval_name(of: str, which: str) -> str:
-    """The name of the ``which`` ("seen" | "unseen") evaluation set of training set ``of``."""
+    """The name of the ``which`` ("seen" | "unseen" | "homogeneous") evaluation set of training
+    set ``of`` (homogeneous: custom sets only)."""
     spec = get_spec(of)
     if spec.split != "train":
         raise DatasetError(f"{of!r} is not a training set; evaluation sets are made for "
                            "training sets")
     if spec.family == "custom":
         return f"eval-{which}-custom-e{spec.n_envs}-n{spec.maze_size}-l{spec.traj_len}"
+    if which == "homogeneous":
+        raise DatasetError(f"{of!r}: homogeneous evaluation sets are made for custom sets "
+                           "(custom-e<E>-n<N>-l<L>-f<F>)")
     if which == "seen":
         return f"eval-seen-{of}"
     return "eval-unseen" if spec.family == "paper" else "cpu-eval-unseen"
@@ -132,6 +145,11 @@ def _custom_spec(name: str) -> MazeSetSpec | None:
             return MazeSetSpec(name, n, traj_len, CUSTOM_EVAL // n, "eval", 32, "custom",
                                env_set=f"custom-n{maze_size}", maze_size=maze_size,
                                custom_envs=n_envs)
+        if which == "homogeneous":
+            n, per_env = HOMOGENEOUS
+            return MazeSetSpec(name, n, traj_len, per_env, "eval", 32, "custom",
+                               env_set=f"{HOMOGENEOUS_STREAM}unseen-n{maze_size}", unseen=True,
+                               maze_size=maze_size, custom_envs=n_envs)
         return MazeSetSpec(name, CUSTOM_EVAL, traj_len, 1, "eval", 32, "custom",
                            env_set=f"unseen-n{maze_size}", unseen=True, maze_size=maze_size,
                            custom_envs=n_envs)
@@ -145,7 +163,7 @@ def get_spec(name: str) -> MazeSetSpec:
     if spec is None:
         raise DatasetError(f"unknown maze dataset {name!r}; valid: {', '.join(SETS)}, "
                            "custom-e<E>-n<N>-l<L>-f<F> (--envs/--maze-size/--traj-len/--frames) "
-                           "or eval-seen-/eval-unseen-custom-e<E>-n<N>-l<L>")
+                           "or eval-seen-/eval-unseen-/eval-homogeneous-custom-e<E>-n<N>-l<L>")
     return spec
 
 
@@ -168,7 +186,10 @@ def sampler(maze_size: int = MAZE_SIZE) -> MazeSamplerConfig:
 
 
 def make_task(seed: int, source: str, env: int, maze_size: int = MAZE_SIZE) -> MazeTask:
-    return sample_task(sampler(maze_size), seed=task_seed(seed, source, env))
+    cfg = sampler(maze_size)
+    if source.startswith(HOMOGENEOUS_STREAM):
+        cfg = replace(cfg, homogeneous=True)
+    return sample_task(cfg, seed=task_seed(seed, source, env))
 
 
 @lru_cache(maxsize=32)

@@ -32,7 +32,8 @@ from l2world.envs.maze.topdown import (N_ACTIONS, TopDownView, distance_field4, 
                                        step_cell)
 
 VIEWS = ("topdown", "topdown-raw")  # frames [T, R, R, 3] uint8 / one vector per cell colour
-WINDOW = 8  # cells per side of the view
+WINDOW = 8  # cells per side of the view (the default; `window=` / `--window`)
+WINDOWS = range(3, 17)
 RAW_MEAN, RAW_SCALE = 0.5, 0.3  # topdown-raw: obs = colour / 255 of each cell, normalised thus
 TEXTURE_SIZE = 64  # the 3D renderer's texture size; cell_px must divide it
 
@@ -83,10 +84,10 @@ def target_index(task: MazeTask, cell: tuple[int, int]) -> int:
 
 
 def rollout(task: MazeTask, rng: np.random.Generator, traj_len: int, cell_px: int,
-            textures: np.ndarray) -> dict[str, np.ndarray]:
+            textures: np.ndarray, window: int = WINDOW) -> dict[str, np.ndarray]:
     """One trajectory of the noisy grid oracle in ``task`` (arrays in the module docstring)."""
     agent = _Agent(task, rng)
-    view = TopDownView(task, textures, WINDOW, cell_px)
+    view = TopDownView(task, textures, window, cell_px)
     poses = np.empty((traj_len, 3), np.int64)
     out = {"action": np.empty(traj_len, np.uint8), "reward": np.zeros(traj_len, np.float32),
            "target": np.empty(traj_len, np.int16), "collided": np.empty(traj_len, bool)}
@@ -104,17 +105,18 @@ def rollout(task: MazeTask, rng: np.random.Generator, traj_len: int, cell_px: in
     return out
 
 
-def generate_shard(name: str, seed: int, scale: float, resolution: int, view: str, start: int,
-                   stop: int) -> dict[str, np.ndarray]:
+def generate_shard(name: str, seed: int, scale: float, resolution: int, view: str,
+                   window: int, start: int, stop: int) -> dict[str, np.ndarray]:
     spec = get_spec(name)
     _, traj_len = spec.sizes(scale)
     textures = make_textures(n=MazeSamplerConfig().n_textures, size=TEXTURE_SIZE)
     env_index = np.arange(start, stop) % spec.n_envs
     trajs = [rollout(make_task(seed, spec.env_source, int(e), spec.maze_size),
-                     trajectory_rng(spec, seed, i), traj_len, resolution // WINDOW, textures)
+                     trajectory_rng(spec, seed, i), traj_len, resolution // window, textures,
+                     window)
              for i, e in zip(range(start, stop), env_index)]
     data = {k: np.stack([t[k] for t in trajs]) for k in trajs[0]}
-    if view == "topdown-raw":  # one pixel per cell: the frame's 8 x 8 cell colours as a vector
+    if view == "topdown-raw":  # one pixel per cell: the window's cell colours as a vector
         frames = data.pop("frames")
         data["obs"] = frames.reshape(*frames.shape[:2], -1).astype(np.float32) / 255
     data["env_index"] = env_index.astype(np.int32)
@@ -125,35 +127,43 @@ def generate_shard(name: str, seed: int, scale: float, resolution: int, view: st
 
 def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                      workers: int = 1, resolution: int | None = None, progress: bool = True,
-                     shard_frames: int = SHARD_FRAMES, view: str = "topdown") -> Path:
+                     shard_frames: int = SHARD_FRAMES, view: str = "topdown",
+                     window: int = WINDOW) -> Path:
     """Generate the named maze set in the top-down view into `out` (resumable, same bytes for
-    any `workers` or shard size). `resolution` = WINDOW x cell_px, 32 by default.
-    ``view="topdown-raw"``: no frames; `obs` [T, 192] float32, the colour of each of the 8 x 8
-    cells in [0, 1] (a raw-vector set for `l2world-raw`: no VAE between the model and the map)."""
+    any `workers` or shard size). `resolution` = window x cell_px, 32 by default.
+    ``view="topdown-raw"``: no frames; `obs` [T, window^2 x 3] float32 (192 for the default
+    8 x 8), the colour of each cell in [0, 1] (a raw-vector set for `l2world-raw`: no VAE
+    between the model and the map). `window`: cells per side of the view; a smaller window in
+    a larger maze leaves more of the map to memory."""
     if view not in VIEWS:
         raise DatasetError(f"view {view!r}: valid top-down views are {', '.join(VIEWS)}")
+    if window not in WINDOWS:
+        raise DatasetError(f"--window must lie in [{WINDOWS[0]}, {WINDOWS[-1]}], got {window}")
     if view == "topdown-raw":
-        resolution = WINDOW
+        resolution = window
     spec = get_spec(name)
     if not (scale > 0 and np.isfinite(scale)):
         raise DatasetError(f"--scale must be a positive number, got {scale}")
     if workers < 1:
         raise DatasetError(f"--workers must be >= 1, got {workers}")
-    resolution = int(resolution or 32)
-    if resolution % WINDOW or TEXTURE_SIZE % (resolution // WINDOW) or resolution < WINDOW:
-        raise DatasetError(f"--resolution {resolution}: the top-down view needs {WINDOW} x "
-                           f"cell_px with cell_px dividing {TEXTURE_SIZE} (8, 16, 32, 64, ...)")
+    resolution = int(resolution or 4 * window)
+    if resolution % window or TEXTURE_SIZE % (resolution // window) or resolution < window:
+        raise DatasetError(f"--resolution {resolution}: the top-down view needs {window} x "
+                           f"cell_px with cell_px dividing {TEXTURE_SIZE} (1, 2, 4, 8, ...)")
     root = Path(out)
-    info = {**describe(spec, seed, scale, resolution), "view": view, "window": WINDOW}
+    info = {**describe(spec, seed, scale, resolution), "view": view, "window": window}
     n_traj, traj_len = info["n_trajectories"], info["traj_len"]
     shard_traj = max(1, shard_frames // traj_len)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
                "view": view, "seed": seed, "scale": scale, "resolution": resolution,
                "shard_traj": shard_traj, "env_set": spec.env_source, "maze_size": spec.maze_size}
+    if window != WINDOW:  # absent = 8: sets from before the option resume
+        request["window"] = window
     if begin_dataset(root, request):
         return root
     overlap = write_tasks(root, spec, seed)
-    shards, seconds = write_shards(root, generate_shard, (name, seed, scale, resolution, view),
+    shards, seconds = write_shards(root, generate_shard,
+                                   (name, seed, scale, resolution, view, window),
                                    n_traj,
                                    shard_traj, traj_len, workers, progress,
                                    desc=f"generate {name} (top-down)", unit="frame")
@@ -161,18 +171,18 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
         "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
         "split": spec.split, "l2world_version": __version__, "config": info,
         "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
-        "spec": _spec(view, resolution).to_dict(), "shards": shards,
+        "spec": _spec(view, resolution, window).to_dict(), "shards": shards,
         "generation_seconds": round(seconds, 3), "workers": workers,
     })
     return root
 
 
-def _spec(view: str, resolution: int) -> DataSpec:
+def _spec(view: str, resolution: int, window: int = WINDOW) -> DataSpec:
     if view == "topdown":
         return maze_spec(resolution, n_actions=N_ACTIONS)
-    d = WINDOW * WINDOW * 3
+    d = window * window * 3
     return DataSpec("raw", "obs", (d,), "float32", N_ACTIONS, obs_mean=(RAW_MEAN,) * d,
-                    obs_scale=(RAW_SCALE,) * d)
+                    obs_scale=(RAW_SCALE,) * d, extra={"references": ["copy_last"]})
 
 
 def generate_topdown_from_args(args) -> Path:
@@ -180,4 +190,5 @@ def generate_topdown_from_args(args) -> Path:
         raise DatasetError("--part: top-down sets are generated whole (256K frames take ~30 s)")
     return generate_topdown(maze_name_from_args(args), args.out, scale=args.scale,
                             seed=args.seed, workers=args.workers, resolution=args.resolution,
-                            progress=not args.no_progress, view=args.view)
+                            progress=not args.no_progress, view=args.view,
+                            window=getattr(args, "window", None) or WINDOW)

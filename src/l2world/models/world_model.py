@@ -171,9 +171,16 @@ class RawWorldModel(WorldModel):
         return gsa_memory_features(state)
 
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
-        """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode."""
-        err = ((pred - self.normalise(x_next[self.spec.obs_key])) ** 2).mean(-1)
+        """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode; with
+        "copy_last" in the spec's ``extra["references"]`` (the top-down maze vectors) also
+        "mse_copy_last", the same error of predicting o_{t+1} = o_t (the reference line)."""
+        truth = self.normalise(x_next[self.spec.obs_key])
+        out = {"mse": ((pred - truth) ** 2).mean(-1)}
+        if "copy_last" in self.spec.extra.get("references", ()):
+            out["mse_copy_last"] = ((self.normalise(x[self.spec.obs_key]) - truth) ** 2).mean(-1)
         key = self.spec.terminated_key
         if key is not None:
-            err = torch.where(x[key].bool(), torch.full_like(err, float("nan")), err)
-        return {"mse": err}
+            ended = x[key].bool()
+            out = {k: torch.where(ended, torch.full_like(v, float("nan")), v)
+                   for k, v in out.items()}
+        return out

@@ -20,6 +20,9 @@ from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  
 from l2world.eval.results import read_results, result_files  # noqa: E402
 from l2world.report.tables import paper_tables  # noqa: E402
 from l2world.report.html import write_html  # noqa: E402
+from l2world.data.format import read_json  # noqa: E402
+from l2world.eval.findings import findings_section  # noqa: E402
+from l2world.report.diagnostics import find_results  # noqa: E402
 from l2world.report.diagnostics import sections as diagnostic_sections  # noqa: E402
 
 DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]
@@ -40,7 +43,9 @@ K_METRICS = {"psnr": "PSNR of o_{T+k} (dB, peak 1; higher is better)",
 # last frame, the model restarted at every step (T = 1), and the VAE's reconstruction ceiling
 REFERENCES = {"psnr": {"psnr_copy_last": ("copy last frame", ":"),
                        "psnr@w1": ("model at T=1", "--"),
-                       "psnr_vae": ("VAE ceiling", "-.")}}
+                       "psnr_vae": ("VAE ceiling", "-.")},
+              "mse": {"mse_copy_last": ("copy last frame", ":"),
+                      "mse@w1": ("model at T=1", "--")}}
 
 
 def pick_metric(res: dict, metric: str | None = None) -> str:
@@ -289,6 +294,8 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
           f"{what}; mean ± 95% CI over environments.", "",
           "![error vs context](error_vs_context.png)", "", table(res, metric), ""]
     md += baseline_note(model_names_of(files))
+    md += findings_section(res, results, metric, [
+        r for r in map(read_json, find_results(results)) if r.get("diagnostic") == "shuffle"])
     for m, (label, _) in REFERENCES.get(metric, {}).items():
         if m in present:
             md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]

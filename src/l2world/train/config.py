@@ -171,6 +171,12 @@ MAZE_PRESETS: dict[str, dict] = {
                      segment_len=250, log_every=25, ckpt_every=250),
     "maze-tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8, batch_size=2, max_steps=4,
                       warmup_steps=1, lr=1e-3, log_every=2, ckpt_every=2),
+    # The top-down maze as raw cell colours (`generate maze --view topdown-raw`) with
+    # `l2world-raw`: the CPU plan of `l2world demo maze` (docs/results.md, the top-down rung,
+    # R1: ~3.8 s/step at 1 thread on this 2-core CPU, batch 16 x 1000 steps).
+    "maze-raw-cpu": dict(d_model=128, n_layers=2, n_heads=4, n_slots=64, batch_size=16,
+                         max_steps=800, lr=2e-3, lr_final=1e-4, warmup_steps=50, seq_len=0,
+                         segment_len=250, log_every=25, ckpt_every=50),
 }
 
 # The baselines' sizes at each preset (their keys are their own, so the L2World models skip
@@ -191,6 +197,10 @@ BASELINE_SIZES: dict[str, dict] = {
                      dit_width=96, dit_depth=2, dit_heads=4, dit_tokens=8, sample_steps=10,
                      ema_decay=0.995),
     "maze-tiny": {**_BASELINE_TINY, "dit_tokens": 4},
+    # a 5 x 5 top-down window is 75 values: 5 tokens of one window row each
+    "maze-raw-cpu": dict(deter=256, hidden=128, stoch=16, classes=16, blocks=4, mlp_layers=2,
+                         dit_width=96, dit_depth=2, dit_heads=4, dit_tokens=5, sample_steps=10,
+                         ema_decay=0.995),
 }
 PRESETS: dict[str, dict] = {name: {**p, **BASELINE_SIZES.get(name, {})}
                             for name, p in {**CARTPOLE_PRESETS, **MAZE_PRESETS}.items()}

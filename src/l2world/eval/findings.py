@@ -1,0 +1,221 @@
+"""The paper's maze findings (Sec. 4.2, Fig. 5-7) as checks over evaluation results, each with
+its measurement, a 95 % CI and a verdict: ``l2world demo maze`` writes ``demo-maze.json`` (which
+run and which evaluation set plays which role) beside its results, and ``l2world report`` turns
+that into a findings table next to the controls (the horizon control and copy-last).
+
+Roles: runs "many" (many mazes, long trajectories), "few" (a few mazes, long), "short" (the
+many mazes, short trajectories; all three with the same number of frames); evaluation sets
+"unseen" (new mazes), "seen-few" (the few set's mazes). Each comparison pairs environments: the
+same evaluation trajectories go through every model, so per environment the difference of the
+two models' mean metric over the positions in range is taken first, then the mean and 95 %
+t-interval over environments (``eval.stats``). A finding is "shown" when the interval excludes
+0 on the paper's side, "not shown" otherwise, "not measured" when the results lack its rows.
+
+The findings (paper -> check):
+1. many-env long training is best on unseen mazes -> many beats few and short at T >= late;
+2. its gain over copy-last keeps rising with T -> (copy - model) at T >= late exceeds the same
+   at T in [2, 10] (per env, paired);
+3. old context is used -> the horizon control: full context beats the model restarted w steps
+   back, for the largest w evaluated;
+4. the few-env model is best on its own mazes -> few beats many and short on seen-few at T >= late;
+5. ... and flat on unseen ones -> its gain from context on unseen mazes (early minus late) is
+   smaller than the many model's;
+6. long trajectories beat short ones at large T -> many beats short on unseen at T >= late;
+7. the EL model loses more under context shuffling than the ER model -> the shuffle loss of
+   many on unseen mazes exceeds that of few on its seen mazes, at the largest shuffled T (the
+   two are different sets, so the interval is the unpaired sqrt(ci_a^2 + ci_b^2)).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from l2world.eval.control import horizon_control
+from l2world.eval.results import ResultsError
+from l2world.eval.stats import mean_ci, per_env_mean
+
+DEMO_FILE = "demo-maze.json"
+HIGHER_IS_BETTER = {"psnr", "ssim"}
+COPY_LAST = {"psnr": "psnr_copy_last", "mse": "mse_copy_last"}
+
+
+def read_roles(results) -> dict | None:
+    """The ``demo-maze.json`` in the first results directory that holds one, else None."""
+    for p in map(Path, results):
+        f = (p if p.is_dir() else p.parent) / DEMO_FILE
+        if f.exists():
+            return json.loads(f.read_text())
+    return None
+
+
+def write_roles(results_dir: Path, roles: dict) -> Path:
+    from l2world.data.format import write_json_atomic
+    path = Path(results_dir) / DEMO_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(path, roles)
+    return path
+
+
+def _env_means(res: dict, model: str, dataset: str, metric: str, t_lo: int, t_hi: int):
+    """{env: mean metric over k = 1 rows with t in [t_lo, t_hi]} of one run on one set."""
+    sel = ((res["model"] == model) & (res["dataset"] == dataset) & (res["metric"] == metric)
+           & (res["k"] == 1) & (res["t"] >= t_lo) & (res["t"] <= t_hi))
+    if not sel.any():
+        return {}
+    envs, means = per_env_mean(res["env_id"][sel], res["value"][sel])
+    return dict(zip(envs.tolist(), means.tolist()))
+
+
+def _paired(a: dict, b: dict, sign: float) -> tuple[float, float, int] | None:
+    """sign * (a - b) per common env: (mean, ci, n_envs); None without two common envs."""
+    common = sorted(set(a) & set(b))
+    if len(common) < 2:
+        return None
+    d = sign * (np.array([a[e] for e in common]) - np.array([b[e] for e in common]))
+    mean, ci = mean_ci(d)
+    return mean, ci, len(common)
+
+
+def _verdict(m) -> str:
+    if m is None:
+        return "not measured"
+    mean, ci = m[0], m[1]
+    return "shown" if np.isfinite(ci) and mean - ci > 0 else "not shown"
+
+
+def _fmt(m, unit: str) -> str:
+    if m is None:
+        return "-"
+    return f"{m[0]:+.4g} ± {m[1]:.2g} {unit} ({m[2]} envs)".replace("  ", " ")
+
+
+def _shuffle_loss(shuffles: list[dict], run: str, dataset: str):
+    """(T, fraction, mean, ci, n_envs) of the largest T and fraction of one shuffle result."""
+    for r in shuffles:
+        if r["run"] == run and r["dataset"] == dataset:
+            rows = [x for x in r["rows"] if x["moved"]]
+            if not rows:
+                return None
+            top = max(rows, key=lambda x: (x["T"], x["fraction"]))
+            split = next(iter(top["loss"].values()))
+            return top["T"], top["fraction"], split["mean"], split["ci"], split["n_envs"]
+    return None
+
+
+def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()) -> list[dict]:
+    """One row per finding: {finding, paper, check, measured, verdict} (module docstring)."""
+    runs, sets = roles["runs"], roles["eval_sets"]
+    late, t_max = int(roles.get("late", 101)), int(res["t"].max()) if len(res["t"]) else 0
+    sign = 1.0 if metric in HIGHER_IS_BETTER else -1.0  # sign * (a - b) > 0: a is better
+    unit = "dB" if metric == "psnr" else metric
+
+    def late_of(run, ds, m=metric):
+        return _env_means(res, runs.get(run, ""), sets.get(ds, ""), m, late, t_max)
+
+    def early_of(run, ds, m=metric):
+        return _env_means(res, runs.get(run, ""), sets.get(ds, ""), m, 2, 10)
+
+    rows = []
+
+    def add(finding, paper, check, m):
+        rows.append({"finding": finding, "paper": paper, "check": check,
+                     "measured": _fmt(m, unit), "verdict": _verdict(m),
+                     "value": None if m is None else {"mean": m[0], "ci": m[1], "n_envs": m[2]}})
+
+    many_u, few_u, short_u = (late_of(r, "unseen") for r in ("many", "few", "short"))
+    add("many vs few, unseen", "many-env training is best on unseen mazes",
+        f"many better than few, T >= {late}", _paired(many_u, few_u, sign))
+    add("many vs short, unseen", "many-env long-trajectory training is best on unseen mazes",
+        f"many better than short, T >= {late}", _paired(many_u, short_u, sign))
+    copy = COPY_LAST.get(metric)
+    gain_late = gain_early = None
+    if copy:
+        c_late, c_early = late_of("many", "unseen", copy), early_of("many", "unseen", copy)
+        gl = {e: sign * (v - c_late[e]) for e, v in many_u.items() if e in c_late}
+        m_early = early_of("many", "unseen")
+        ge = {e: sign * (v - c_early[e]) for e, v in m_early.items() if e in c_early}
+        gain_late, gain_early = gl, ge
+    add("gain over copy-last rises with T", "many's gain over copy-last keeps rising with T",
+        f"(model - copy-last) at T >= {late} minus at T in [2, 10], many, unseen",
+        _paired(gain_late, gain_early, 1.0) if gain_late else None)
+    hc = []
+    if any(str(m).startswith(f"{metric}@w") for m in set(res["metric"].tolist())):
+        sub = {k: v[res["model"] == runs.get("many", "")] for k, v in res.items()}
+        sub = {k: v[sub["dataset"] == sets.get("unseen", "")] for k, v in sub.items()}
+        if len(sub["t"]):
+            hc = horizon_control(sub, metric)
+    top = max(hc, key=lambda r: r["w"]) if hc else None
+    add("old context is used (horizon control)",
+        "the horizon control shows that old context is used",
+        f"full context better than restarted {top['w'] if top else 'w'} steps back, many, "
+        "unseen", None if top is None else (sign * top["mean"], top["ci"], top["n_envs"]))
+    many_f, few_f, short_f = (late_of(r, "seen-few") for r in ("many", "few", "short"))
+    add("few vs many, few's mazes", "the few-env model is best on its own mazes",
+        f"few better than many on seen-few, T >= {late}", _paired(few_f, many_f, sign))
+    add("few vs short, few's mazes", "the few-env model is best on its own mazes",
+        f"few better than short on seen-few, T >= {late}", _paired(few_f, short_f, sign))
+    m_early, f_early = early_of("many", "unseen"), early_of("few", "unseen")
+    many_gain = {e: sign * (v - m_early[e]) for e, v in many_u.items() if e in m_early}
+    few_gain = {e: sign * (v - f_early[e]) for e, v in few_u.items() if e in f_early}
+    add("few flat on unseen", "the few-env model is flat on unseen mazes",
+        f"gain from context (T >= {late} vs T in [2, 10]) on unseen: many's minus few's",
+        _paired(many_gain, few_gain, 1.0))
+    add("long vs short at large T", "long trajectories beat short ones at large T",
+        f"many (long) better than short on unseen, T >= {late}", _paired(many_u, short_u, sign))
+    el = _shuffle_loss(list(shuffles), runs.get("many", ""), sets.get("unseen", ""))
+    er = _shuffle_loss(list(shuffles), runs.get("few", ""), sets.get("seen-few", ""))
+    m = None
+    if el and er:
+        m = (el[2] - er[2], float(np.hypot(el[3], er[3])), min(el[4], er[4]))
+    add("EL vs ER under shuffling", "the EL model loses more under context shuffling than ER",
+        "shuffle loss, many on unseen minus few on seen-few"
+        + (f", T = {el[0]}, {el[1]:.0%} moved" if el else ""), m)
+    rows[-1]["horizon_control"] = hc
+    return rows
+
+
+def findings_markdown(rows: list[dict], roles: dict, metric: str) -> list[str]:
+    """The report's section: the table, the horizon control of every run, and what it means."""
+    md = ["## The paper's maze findings at this budget", "",
+          f"Plan `{roles.get('plan', '?')}`, metric `{metric}`"
+          f" ({'higher' if metric in HIGHER_IS_BETTER else 'lower'} is better); every "
+          "interval is a 95% t-interval over environments of paired per-environment "
+          "differences (eval/findings.py). Positive = the paper's direction.", "",
+          "| finding | check | measured | verdict |", "|---|---|---|---|"]
+    md += [f"| {r['paper']} | {r['check']} | {r['measured']} | **{r['verdict']}** |"
+           for r in rows]
+    missing = [r for r in rows if r["verdict"] != "shown"]
+    md += [""]
+    if missing:
+        md += [f"**At this budget {len(missing)} of {len(rows)} checks do not show the paper's "
+               f"finding** ({', '.join(r['finding'] for r in missing)}). "
+               + roles.get("note", "The larger preset (`l2world demo maze --plan paper`) is "
+                           "the one to run on a GPU.")]
+    else:
+        md += ["Every check shows the paper's direction at this budget."]
+    md += ["", "The controls beside them: copy-last (the dotted line of the curves above) and "
+           "the horizon control of every run (the model with its full context against the "
+           "same model restarted w steps back; gain > 0: the full context is better):", "",
+           "| run | set | w | full | restarted | gain of the full context |",
+           "|---|---|---|---|---|---|"]
+    sign = 1.0 if metric in HIGHER_IS_BETTER else -1.0
+    for r in roles.get("_horizon", []):
+        md.append(f"| {r['model']} | {r['dataset']} | {r['w']} | {r['full']:.4g} | "
+                  f"{r['restarted']:.4g} | {sign * r['mean']:+.3g} ± {r['ci']:.2g} |")
+    return md + [""]
+
+
+def findings_section(res: dict, results, metric: str, shuffles: list[dict]) -> list[str]:
+    """Markdown lines for ``l2world report``: [] when no ``demo-maze.json`` is among results."""
+    roles = read_roles(results)
+    if roles is None:
+        return []
+    rows = maze_findings(res, roles, metric, shuffles)
+    try:
+        hc = horizon_control(res, metric)
+    except ResultsError:  # restart rows without their full-context rows
+        hc = []
+    return findings_markdown(rows, {**roles, "_horizon": hc}, metric)
