@@ -14,7 +14,7 @@ def test_scale_multiplies_frames_and_steps_and_is_checked():
     cpu = PLANS["cpu"]
     p = _scaled(cpu, 0.5)
     assert p.frames == cpu.many_envs * cpu.long_len  # never below one trajectory per env
-    assert "max_steps=140" in p.model_set and p.vae_steps == cpu.vae_steps // 2
+    assert "max_steps=200" in p.model_set and p.vae_steps == cpu.vae_steps // 2
     assert _scaled(cpu, 2).frames == 2 * cpu.frames
     with pytest.raises(DemoError, match="scale"):
         _scaled(PLANS["cpu"], 0)
@@ -48,6 +48,12 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     assert all(m["dataset"].startswith("eval-homogeneous-") and len(set(m["env_id"])) == 4
                for m in maps)
     assert json.loads((res / "demo-maze.json").read_text())["runs"]["few"] == "few"
+    batch = {k: json.loads((out / "runs" / k / "config.json").read_text())["run"]["optim"][
+                 "batch_size"]
+             for k in ("many", "few", "short")}
+    assert batch == {"many": 4, "few": 4, "short": 16}  # the same frames per step (40 vs 10)
+    shown = json.loads(next((res / "strips").glob("strips__*.json")).read_text())
+    assert [r["name"] for r in shown["runs"]] == ["many", "few", "short"]
     md = (out / "report" / "report.md").read_text()
     assert "## The paper's maze findings at this budget" in md
     assert "the larger preset, `l2world demo maze --plan paper`" in md or "shown" in md
@@ -56,6 +62,7 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     html = (out / "report" / "report.html").read_text()
     assert "paper&#x27;s expectation" in html or "paper's expectation" in html
     assert "<img" in html and re.search(r"shuffle", html, re.I)
+    assert 'id="strips"' in html and "memory-map" in html
     assert "done; report:" in capsys.readouterr().out
 
 

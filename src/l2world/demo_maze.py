@@ -7,7 +7,10 @@ Stages, each resumed when re-run (a killed demo continues where it stopped):
 2. (frames only) stage 1: one VAE on the many set, so that every model predicts in the same
    latent space, and the latent stores of the three training sets;
 3. one world model per training set (`l2world-raw` on the top-down cell vectors of the CPU
-   plan, `l2world-image` on frames), `workers` of them at a time in their own processes;
+   plan, `l2world-image` on frames), all with the same steps and frames per step (the short
+   set's batch holds long / short times as many trajectories), the plan's `jobs` of them at a
+   time in their own processes (one torch thread each; `workers=1`: one after the other in
+   this process);
 4. evaluation of every model on the unseen set and on the few set's mazes (and the many set's
    on its own), with the horizon control (the model restarted w steps back, w in `restarts`);
    the context-shuffle diagnostic of the EL model (many, unseen) and the ER model (few, its
@@ -41,10 +44,12 @@ from l2world.data.maze_topdown import generate_topdown
 from l2world.errors import L2WorldError
 from l2world.eval.diagnose.memory import MemoryConfig, diagnose_memory
 from l2world.eval.diagnose.shuffle import ShuffleConfig, diagnose_shuffle
+from l2world.data.format import read_json
 from l2world.eval.evaluate import evaluate
 from l2world.eval.findings import write_roles
 from l2world.config import build
 from l2world.report.report import report
+from l2world.report.strips import StripsConfig
 from l2world.train.config import build_run_config
 from l2world.train.encode import encode_dataset
 from l2world.train.trainer import train
@@ -77,22 +82,27 @@ class MazeDemoPlan:
     restart_from: int = 101  # positions t >= this get the control
     shuffle_contexts: tuple[int, ...] = (100, 500)
     eval_batch: int = 16
+    strips: StripsConfig = StripsConfig(t=(1, 100, 900), k=8, n=2, search=16)
+    jobs: int = 3  # stage processes at once: the three models train side by side
 
 
 PLANS = {
-    # ~60 min on this 2-core CPU (timed from nothing in docs/results.md, "l2world demo maze"):
-    # data ~1 min, then two models at a time at 1 thread each, ~3.8 s/step (batch 16 x 1000
-    # steps), evaluations and diagnostics as the models finish.
+    # <= 60 min on this 2-core CPU (timed from nothing in docs/results.md, "l2world demo
+    # maze"): data ~1.5 min, then the three models side by side at 1 thread each (3.8 s/step
+    # with two processes on the two cores, batch 16 x 1000 steps, or 160 x 100 for the short
+    # set: the same frames per step), evaluations and diagnostics as the models finish.
     "cpu": MazeDemoPlan("topdown-raw", 15, 256, 4, 1000, 100, 256_000, 5, "", 0, "l2world-raw",
-                        ("maze-raw-cpu",), ("max_steps=280", "ckpt_every=70"), window=5),
+                        ("maze-raw-cpu",), ("max_steps=400", "ckpt_every=100"), window=5),
     # tests and smoke runs
     "tiny": MazeDemoPlan("topdown-raw", 7, 4, 2, 40, 10, 320, 5, "", 0, "l2world-raw",
                          ("tiny",), ("seq_len=0", "segment_len=20", "max_steps=4"), window=5,
-                         restarts=(1, 10), restart_from=21, shuffle_contexts=(10, 20)),
+                         restarts=(1, 10), restart_from=21, shuffle_contexts=(10, 20),
+                         strips=StripsConfig(t=(1, 20), k=4, n=2, search=4)),
     # the same in frames through a VAE (the rung below the paper's view; tests and probes)
     "tiny-frames": MazeDemoPlan("topdown", 7, 4, 2, 40, 10, 320, 16, "tiny", 4, "l2world-image",
                                 ("maze-tiny",), (), restarts=(1, 10), restart_from=21,
-                                shuffle_contexts=(10, 20)),
+                                shuffle_contexts=(10, 20),
+                                strips=StripsConfig(t=(1, 20), k=4, n=2, search=4)),
     "paper": MazeDemoPlan("first-person", 15, 32_768, 128, 10_000, 1000, 320_000_000, 128,
                           "maze-paper", 0, "l2world-image", ("maze-paper",), ()),
 }
@@ -123,8 +133,16 @@ def _job(fn_name: str, args: tuple, kwargs: dict):
     import torch
     torch.set_num_threads(1)
     fns = {"train": train, "evaluate": evaluate, "shuffle": diagnose_shuffle,
-           "memory": diagnose_memory}
+           "memory": diagnose_memory, "strips": _strips}
     fns[fn_name](*args, **kwargs)
+
+
+def _strips(runs, dataset, out, cfg):
+    """Prediction strips of every run side by side, written once (kept when re-run)."""
+    from l2world.report.strips import strips
+    ds_name = read_json(Path(dataset) / "manifest.json")["name"]
+    if not (Path(out) / f"strips__{ds_name}.json").exists():
+        strips(runs, dataset, out, cfg)
 
 
 class _Stages:
@@ -202,12 +220,20 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
                                  threads=threads) for k in names}
         log("latents encoded")
 
-    def config(model):
+    def config(model, short=False):
+        cfg = build_run_config(model, list(p.model_presets),
+                               [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
+                                *overrides])
+        if not short:
+            return cfg
+        # the same frames per step as the long runs: batch x (long / short) short trajectories
+        # (the same steps then mean the same training frames for every model)
+        b = cfg.optim.batch_size * p.long_len // p.short_len
         return build_run_config(model, list(p.model_presets),
                                 [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
-                                 *overrides])
+                                 *overrides, f"batch_size={b}"])
 
-    runs = {k: (out / "runs" / k, config(p.model), lat[k]) for k in names}
+    runs = {k: (out / "runs" / k, config(p.model, short=k == "short"), lat[k]) for k in names}
     for name in BASELINES if with_baselines else ():
         runs[f"{name}-many"] = (out / "runs" / f"{name}-many", config(name), lat["many"])
     res = out / "results"
@@ -218,14 +244,19 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     ev = dict(batch_size=p.eval_batch, restarts=p.restarts, restart_t_min=p.restart_from,
               threads=threads, progress=progress)
     shuffle = ShuffleConfig(contexts=p.shuffle_contexts, seed=seed)
-    stages = _Stages(workers, log)
+    stages = _Stages(p.jobs if workers > 1 else 1, log)
     try:
         for k, (run_dir, cfg, d) in runs.items():
             stages.submit(f"trained {k}", "train", cfg, d, run_dir, progress=progress)
         serial = stages.pool is None
         pending = list(runs) if serial else []  # serial: every run is trained by now
         labels = iter(()) if serial else stages.done()
+        trained, strips_sent = set(pending), False
         while True:
+            if not strips_sent and set(names) <= trained:  # the worst cases, models side by side
+                stages.submit("prediction strips", "strips", [runs[k][0] for k in names],
+                              data["unseen"], res / "strips", p.strips)
+                strips_sent = True
             for k in pending:  # a trained model's evaluations and diagnostics
                 run_dir = runs[k][0]
                 for e in scored[k]:
@@ -244,6 +275,7 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
                 break
             if label.startswith("trained "):
                 pending = [label[len("trained "):]]
+                trained.update(pending)
     finally:
         stages.close()
     log("evaluated (with the horizon control), shuffled and mapped")

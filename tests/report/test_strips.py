@@ -15,7 +15,7 @@ from l2world.cli import main
 from l2world.data.format import ShardedDataset
 from l2world.eval.results import read_results, result_files
 from l2world.models.vae import frames_to_input, psnr
-from l2world.report.strips import StripsConfig, StripsError, rollouts, strips
+from l2world.report.strips import Pictures, StripsConfig, StripsError, rollouts, strips
 from l2world.train.data import gather, to_tensors
 from l2world.train.run import load_run
 from l2world.train.trainer import train
@@ -122,3 +122,36 @@ def test_strips_refuse_models_without_frames_and_impossible_t(image_runs, raw_ru
         strips(image_runs["runs"][:1], image_runs["data"]["eval"], tmp_path / "s",
                StripsConfig(t=(17, 100), k=8))
     assert not (tmp_path / "s").exists()
+
+
+def test_strips_of_a_top_down_raw_set_draw_the_window_cells(tmp_path):
+    from l2world.data.maze_sets import custom_name, eval_name
+    from l2world.data.maze_topdown import generate_topdown
+    from l2world.train.config import build_run_config
+    name = custom_name(4, 40, 160, maze_size=7)
+    data = generate_topdown(name, tmp_path / "d", progress=False, view="topdown-raw", window=5)
+    ev = generate_topdown(eval_name(name, "unseen"), tmp_path / "u", progress=False,
+                          view="topdown-raw", window=5)
+    cfg = build_run_config("l2world-raw", ["tiny"], ["seq_len=0", "segment_len=20",
+                                                      "max_steps=2", "threads=1"])
+    run = train(cfg, data, tmp_path / "run", progress=False)
+    info = json.loads(strips([run], ev, tmp_path / "s", StripsConfig(t=(1, 10), k=3, n=2,
+                                                                      search=4)).read_text())
+    png = Image.open(tmp_path / "s" / info["png"])
+    assert png.width > 100 and len(info["cases"]) == 2
+    # k = 1 PSNR by hand: the prediction in observation units, clipped to [0, 1]
+    model, _ = load_run(run)
+    c = info["cases"][0]
+    b = gather(ShardedDataset(ev), np.array([c["trajectory"]]), None, 0, ["obs", "action"])
+    x = model.prepare_inputs(to_tensors(b, "cpu"))
+    state = None
+    with torch.no_grad():
+        for t in range(10):
+            pred, state = model.step({key: v[:, t] for key, v in x.items()}, state)
+    o_hat = (pred * model.obs_scale + model.obs_mean).clamp(0, 1)
+    mse = ((o_hat - x["obs"][:, 10]) ** 2).mean()
+    assert abs(c["psnr"]["run"][1][0] - float(10 * torch.log10(1 / mse))) < 1e-3
+    frames, _ = rollouts(model, x, [10], 3, Pictures(model.spec, ShardedDataset(ev).manifest))
+    assert frames.shape == (1, 1, 3, 5, 5, 3)  # one pixel per cell
+    with pytest.raises(StripsError, match="top-down raw"):  # a raw set that is no picture
+        Pictures(model.spec, {"config": {}})

@@ -63,18 +63,61 @@ def _at(x: dict, t: int) -> dict:
     return {k: v[:, t] for k, v in x.items()}
 
 
-def _decode(model: WorldModel, pred) -> torch.Tensor:
-    """Predicted latents [N, Z] -> images [N, 3, H, W] in [0, 1] through the frozen VAE."""
-    return model.vae.decode(pred)
+class Pictures:
+    """How observations become pictures [N, 3, H, W] in [0, 1]: frames as they are, predicted
+    latents through the model's frozen VAE; on a top-down raw set (``generate maze --view
+    topdown-raw``) the vector is the window's cell colours, one pixel per cell."""
+
+    def __init__(self, spec, manifest: dict, where: str = "dataset"):
+        cfg = manifest.get("config", {})
+        self.key = spec.obs_key
+        self.window = None
+        if spec.obs_kind == "raw" and cfg.get("view") == "topdown-raw":
+            self.window = int(cfg["window"])
+        elif spec.obs_kind != "image":
+            raise StripsError(f"{where}: strips need a frame set (observation kind image) or a "
+                              f"top-down raw maze set, this one holds {spec.obs_kind} "
+                              "observations")
+
+    @classmethod
+    def frames(cls) -> "Pictures":
+        """An image set's frames (key ``frames``)."""
+        p = cls.__new__(cls)
+        p.key, p.window = "frames", None
+        return p
+
+    def _cells(self, o: torch.Tensor) -> torch.Tensor:
+        w = self.window
+        return o.reshape(len(o), w, w, 3).movedim(-1, 1).float()
+
+    def truth(self, x: dict, t: int) -> torch.Tensor:
+        v = x[self.key][:, t]
+        return frames_to_input(v) if self.window is None else self._cells(v)
+
+    def predicted(self, model: WorldModel, pred, x_t: dict) -> torch.Tensor:
+        if self.window is None:
+            return model.vae.decode(pred)
+        return self._cells(model.as_input(pred, x_t)[self.key]).clamp(0, 1)
+
+    def stored(self, arr: np.ndarray) -> np.ndarray:
+        """Stored observations [..., obs] -> uint8 pictures [..., H, W, 3]."""
+        if self.window is None:
+            return arr
+        w = self.window
+        return (np.clip(arr, 0, 1) * 255).round().astype(np.uint8).reshape(
+            *arr.shape[:-1], w, w, 3)
 
 
 @torch.no_grad()
-def rollouts(model: WorldModel, x: dict, ts, k: int) -> tuple[np.ndarray, np.ndarray]:
+def rollouts(model: WorldModel, x: dict, ts, k: int, pictures: Pictures | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
     """Forked k-step rollouts of whole trajectories x {key: [N, L, ...]} (L >= max(ts) + k):
     (frames uint8 [N, len(ts), k, H, W, 3] of the predictions of o_{T+1..T+k},
-    psnr [N, len(ts), k] against the true frames), one stream of the context per trajectory."""
+    psnr [N, len(ts), k] against the true frames), one stream of the context per trajectory.
+    ``pictures``: how observations are drawn (default: an image set's frames)."""
     ts = sorted(ts)
-    truth = x["frames"]
+    if pictures is None:
+        pictures = Pictures.frames()
     frames, scores, state = [], [], None
     for t in range(ts[-1]):
         pred, state = model.step(_at(x, t), state)
@@ -83,8 +126,8 @@ def rollouts(model: WorldModel, x: dict, ts, k: int) -> tuple[np.ndarray, np.nda
         T, p, s = t + 1, pred, copy_state(state)
         per_k, per_psnr = [], []
         for j in range(k):
-            img = _decode(model, p)
-            per_psnr.append(psnr(img, frames_to_input(truth[:, T + j])))
+            img = pictures.predicted(model, p, _at(x, T + j - 1))
+            per_psnr.append(psnr(img, pictures.truth(x, T + j)))
             per_k.append((img.clamp(0, 1) * 255).round().to(torch.uint8).movedim(-3, -1))
             if j + 1 < k:
                 p, s = model.step(model.as_input(p, _at(x, T + j)), s)
@@ -94,11 +137,11 @@ def rollouts(model: WorldModel, x: dict, ts, k: int) -> tuple[np.ndarray, np.nda
             torch.stack(scores, 1).float().cpu().numpy().astype(np.float64))
 
 
-def _load(runs, spec):
+def _load(runs, spec, pictures: Pictures):
     models = []
     for run in runs:
         model, meta = load_run(run)
-        if getattr(model, "vae", None) is None:
+        if pictures.window is None and getattr(model, "vae", None) is None:
             raise StripsError(f"{run}: model {model.name} predicts no frames (strips are for "
                               "image models, e.g. l2world-image)")
         models.append((Path(run), model, meta, list(model.eval_keys(spec))))
@@ -112,12 +155,12 @@ def _trajectories(ds, idx, length, keys):
     return b, env
 
 
-def _model_pass(model, ds, idx, length, keys, ts, k, batch_size):
+def _model_pass(model, ds, idx, length, keys, ts, k, batch_size, pictures):
     frames, scores = [], []
     for a in range(0, len(idx), batch_size):
         b, _ = _trajectories(ds, idx[a:a + batch_size], length, keys)
         x = model.prepare_inputs(to_tensors(b, next(model.parameters()).device))
-        f, s = rollouts(model, x, ts, k)
+        f, s = rollouts(model, x, ts, k, pictures)
         frames.append(f), scores.append(s)
     return np.concatenate(frames), np.concatenate(scores)
 
@@ -128,10 +171,8 @@ def strips(runs, dataset: str | Path, out: str | Path, cfg: StripsConfig = Strip
     returns the JSON's path."""
     ds = ShardedDataset(dataset)
     spec = spec_of(ds.manifest, f"{dataset}/manifest.json")
-    if spec.obs_kind != "image":
-        raise StripsError(f"{dataset}: strips need a frame set (observation kind image), this "
-                          f"one holds {spec.obs_kind} observations")
-    models = _load(runs, spec)
+    pictures = Pictures(spec, ds.manifest, str(dataset))
+    models = _load(runs, spec, pictures)
     L = int(ds.shards[0].arrays[spec.obs_key].shape[1])
     ts = sorted({t for t in cfg.t if t + cfg.k <= L})
     if not ts:
@@ -141,14 +182,15 @@ def strips(runs, dataset: str | Path, out: str | Path, cfg: StripsConfig = Strip
         print(f"note: T in {sorted(set(cfg.t) - set(ts))} skipped: T + k > {L} steps")
     length = ts[-1] + cfg.k
     searched = np.arange(min(len(ds), cfg.search if cfg.pick == "worst" else cfg.n))
-    passes = [_model_pass(m, ds, searched, length, ks, ts, cfg.k, cfg.batch_size)
+    passes = [_model_pass(m, ds, searched, length, ks, ts, cfg.k, cfg.batch_size, pictures)
               for _, m, _, ks in models]
     mean_psnr = np.mean([s.mean(axis=(1, 2)) for _, s in passes], axis=0)  # [N]
     order = np.argsort(mean_psnr, kind="stable") if cfg.pick == "worst" else searched
     chosen = np.sort(order[:cfg.n]) if cfg.pick == "first" else order[:cfg.n]
     truth, env = _trajectories(ds, searched[chosen], length, [spec.obs_key] + [
         k for k in ENV_KEYS if k in ds.keys][:1])
-    truth = np.stack([truth[spec.obs_key][:, t:t + cfg.k] for t in ts], 1)  # [n, nT, k, H, W, 3]
+    truth = np.stack([pictures.stored(truth[spec.obs_key][:, t:t + cfg.k]) for t in ts],
+                     1)  # [n, nT, k, H, W, 3]
     names = [r.name for r, *_ in models]
     preds = [f[chosen] for f, _ in passes]
     cases = [{"trajectory": int(searched[c]), "env_id": _plain(env[i]),
