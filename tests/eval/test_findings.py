@@ -45,7 +45,7 @@ def _paper_like(tmp_path):
     flat = lambda t: 0.28 + 0 * t  # noqa: E731
     short = lambda t: 0.3 - 0.2 * np.minimum(np.log10(t), 2) / 2.5 + (t > 100) * 0.02  # noqa
     _write(tmp_path, "many", SETS["unseen"], learns, 8, copy=0.25, restart=0.03)
-    _write(tmp_path, "few", SETS["unseen"], flat, 8, seed=1)
+    _write(tmp_path, "few", SETS["unseen"], flat, 8, seed=1, restart=0.0)
     _write(tmp_path, "short", SETS["unseen"], short, 8, seed=2)
     _write(tmp_path, "many", SETS["seen-few"], lambda t: 0.2 + 0 * t, 4, seed=3)
     _write(tmp_path, "few", SETS["seen-few"], lambda t: 0.05 + 0 * t, 4, seed=4)
@@ -76,6 +76,7 @@ def test_reversed_results_are_not_shown_and_missing_rows_not_measured(tmp_path):
     assert rows["many vs short, unseen"]["verdict"] == "not measured"  # no short results
     assert rows["gain over copy-last rises with T"]["verdict"] == "not measured"  # no copy rows
     assert rows["EL vs ER under shuffling"]["verdict"] == "not measured"
+    assert rows["few flat on unseen"]["verdict"] == "not measured"  # few has no restart rows
 
 
 def test_report_section_states_what_is_not_shown_beside_the_controls(tmp_path):

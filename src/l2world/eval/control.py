@@ -37,7 +37,8 @@ def horizon_control(res: dict, metric: str = "psnr", windows=None) -> list[dict]
     (``eval.results.read_results``): mean and 95 % CI half-width over environments of the
     per-env mean of metric(full context) - metric@w at the same (trajectory, t); ``full`` and
     ``restarted`` are the env-averaged metric itself on those paired positions, ``n_envs`` the
-    number of environments and ``n_pairs`` of paired rows. ``windows=None`` uses every w the
+    number of environments and ``n_pairs`` of paired rows, ``per_env`` {env: its mean
+    difference} (to pair two models on the same envs). ``windows=None`` uses every w the
     results hold; a w asked for and absent raises ``ResultsError``."""
     have = restart_windows(res, metric)
     if windows is None:
@@ -68,12 +69,13 @@ def horizon_control(res: dict, metric: str = "psnr", windows=None) -> list[dict]
             v_full = res["value"][full][order][at]
             v_rest = res["value"][rows]
             env = res["env_id"][rows]
-            _, d_env = per_env_mean(env, v_full - v_rest)
+            envs, d_env = per_env_mean(env, v_full - v_rest)
             _, f_env = per_env_mean(env, v_full)
             _, r_env = per_env_mean(env, v_rest)
             mean, ci = mean_ci(d_env)
             out.append({"model": key[0], "train_set": key[1], "dataset": key[2], "metric": metric,
                         "w": w, "mean": mean, "ci": ci, "n_envs": len(d_env),
                         "n_pairs": int(len(rows)), "full": float(f_env.mean()),
-                        "restarted": float(r_env.mean())})
+                        "restarted": float(r_env.mean()),
+                        "per_env": dict(zip(envs.tolist(), d_env.tolist()))})
     return out

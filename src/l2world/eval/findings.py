@@ -17,9 +17,11 @@ The findings (paper -> check):
    at T in [2, 10] (per env, paired);
 3. old context is used -> the horizon control: full context beats the model restarted w steps
    back, for the largest w evaluated;
-4. the few-env model is best on its own mazes -> few beats many and short on seen-few at T >= late;
-5. ... and flat on unseen ones -> its gain from context on unseen mazes (early minus late) is
-   smaller than the many model's;
+4. the few-env model is best on its own mazes -> few beats many and short on seen-few at T >= late
+   (paired per trajectory: those mazes are a fixed handful, the claim is about them);
+5. ... and flat on unseen ones -> on unseen mazes, the horizon control's gain (full context
+   against the model restarted w steps back, the largest w) is smaller for few than for many
+   (paired per env); a trend of the error over T would mix the state's warm-up into it;
 6. long trajectories beat short ones at large T -> many beats short on unseen at T >= late;
 7. the EL model loses more under context shuffling than the ER model -> the shuffle loss of
    many on unseen mazes exceeds that of few on its seen mazes, at the largest shuffled T (the
@@ -59,13 +61,15 @@ def write_roles(results_dir: Path, roles: dict) -> Path:
     return path
 
 
-def _env_means(res: dict, model: str, dataset: str, metric: str, t_lo: int, t_hi: int):
-    """{env: mean metric over k = 1 rows with t in [t_lo, t_hi]} of one run on one set."""
+def _env_means(res: dict, model: str, dataset: str, metric: str, t_lo: int, t_hi: int,
+               unit: str = "env_id"):
+    """{env: mean metric over k = 1 rows with t in [t_lo, t_hi]} of one run on one set
+    (``unit="trajectory"``: per trajectory instead)."""
     sel = ((res["model"] == model) & (res["dataset"] == dataset) & (res["metric"] == metric)
            & (res["k"] == 1) & (res["t"] >= t_lo) & (res["t"] <= t_hi))
     if not sel.any():
         return {}
-    envs, means = per_env_mean(res["env_id"][sel], res["value"][sel])
+    envs, means = per_env_mean(res[unit][sel], res["value"][sel])
     return dict(zip(envs.tolist(), means.tolist()))
 
 
@@ -86,10 +90,10 @@ def _verdict(m) -> str:
     return "shown" if np.isfinite(ci) and mean - ci > 0 else "not shown"
 
 
-def _fmt(m, unit: str) -> str:
+def _fmt(m, unit: str, of: str = "envs") -> str:
     if m is None:
         return "-"
-    return f"{m[0]:+.4g} ± {m[1]:.2g} {unit} ({m[2]} envs)".replace("  ", " ")
+    return f"{m[0]:+.4g} ± {m[1]:.2g} {unit} ({m[2]} {of})"
 
 
 def _shuffle_loss(shuffles: list[dict], run: str, dataset: str):
@@ -112,8 +116,8 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     sign = 1.0 if metric in HIGHER_IS_BETTER else -1.0  # sign * (a - b) > 0: a is better
     unit = "dB" if metric == "psnr" else metric
 
-    def late_of(run, ds, m=metric):
-        return _env_means(res, runs.get(run, ""), sets.get(ds, ""), m, late, t_max)
+    def late_of(run, ds, m=metric, unit="env_id"):
+        return _env_means(res, runs.get(run, ""), sets.get(ds, ""), m, late, t_max, unit)
 
     def early_of(run, ds, m=metric):
         return _env_means(res, runs.get(run, ""), sets.get(ds, ""), m, 2, 10)
@@ -121,8 +125,9 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     rows = []
 
     def add(finding, paper, check, m):
+        of = "trajectories" if "per trajectory" in check else "envs"
         rows.append({"finding": finding, "paper": paper, "check": check,
-                     "measured": _fmt(m, unit), "verdict": _verdict(m),
+                     "measured": _fmt(m, unit, of), "verdict": _verdict(m),
                      "value": None if m is None else {"mean": m[0], "ci": m[1], "n_envs": m[2]}})
 
     many_u, few_u, short_u = (late_of(r, "unseen") for r in ("many", "few", "short"))
@@ -139,30 +144,44 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
         ge = {e: sign * (v - c_early[e]) for e, v in m_early.items() if e in c_early}
         gain_late, gain_early = gl, ge
     add("gain over copy-last rises with T", "many's gain over copy-last keeps rising with T",
-        f"(model - copy-last) at T >= {late} minus at T in [2, 10], many, unseen",
+        f"gain over copy-last at T >= {late} minus the same at T in [2, 10], many, unseen",
         _paired(gain_late, gain_early, 1.0) if gain_late else None)
-    hc = []
-    if any(str(m).startswith(f"{metric}@w") for m in set(res["metric"].tolist())):
-        sub = {k: v[res["model"] == runs.get("many", "")] for k, v in res.items()}
-        sub = {k: v[sub["dataset"] == sets.get("unseen", "")] for k, v in sub.items()}
-        if len(sub["t"]):
-            hc = horizon_control(sub, metric)
+    def horizon(run):
+        """Horizon-control rows of ``run`` on the unseen set ([] without restart rows)."""
+        if not any(str(m).startswith(f"{metric}@w") for m in set(res["metric"].tolist())):
+            return []
+        keep = (res["model"] == runs.get(run, "")) & (res["dataset"] == sets.get("unseen", ""))
+        sub = {k: v[keep] for k, v in res.items()}
+        return horizon_control(sub, metric) if len(sub["t"]) else []
+
+    hc = horizon("many")
     top = max(hc, key=lambda r: r["w"]) if hc else None
     add("old context is used (horizon control)",
         "the horizon control shows that old context is used",
         f"full context better than restarted {top['w'] if top else 'w'} steps back, many, "
         "unseen", None if top is None else (sign * top["mean"], top["ci"], top["n_envs"]))
-    many_f, few_f, short_f = (late_of(r, "seen-few") for r in ("many", "few", "short"))
+    # the few set's mazes are a fixed handful (4 in the CPU plan), not a sample of mazes: the
+    # claim is about these mazes, so their trajectories are the unit here
+    many_f, few_f, short_f = (late_of(r, "seen-few", unit="trajectory")
+                              for r in ("many", "few", "short"))
     add("few vs many, few's mazes", "the few-env model is best on its own mazes",
-        f"few better than many on seen-few, T >= {late}", _paired(few_f, many_f, sign))
+        f"few better than many on seen-few, T >= {late}, paired per trajectory",
+        _paired(few_f, many_f, sign))
     add("few vs short, few's mazes", "the few-env model is best on its own mazes",
-        f"few better than short on seen-few, T >= {late}", _paired(few_f, short_f, sign))
-    m_early, f_early = early_of("many", "unseen"), early_of("few", "unseen")
-    many_gain = {e: sign * (v - m_early[e]) for e, v in many_u.items() if e in m_early}
-    few_gain = {e: sign * (v - f_early[e]) for e, v in few_u.items() if e in f_early}
+        f"few better than short on seen-few, T >= {late}, paired per trajectory",
+        _paired(few_f, short_f, sign))
+    # "flat": what context older than w is worth to the few model on unseen mazes, against the
+    # many model on the same mazes (the horizon control; a trend of the error over T would mix
+    # the state's warm-up into it, which is why the control exists)
+    few_hc = {r["w"]: r for r in horizon("few")}
+    m = None
+    if top is not None and top["w"] in few_hc:
+        a = {e: sign * v for e, v in top["per_env"].items()}
+        b = {e: sign * v for e, v in few_hc[top["w"]]["per_env"].items()}
+        m = _paired(a, b, 1.0)
     add("few flat on unseen", "the few-env model is flat on unseen mazes",
-        f"gain from context (T >= {late} vs T in [2, 10]) on unseen: many's minus few's",
-        _paired(many_gain, few_gain, 1.0))
+        f"gain of the full context over the model restarted {top['w'] if top else 'w'} steps "
+        "back on unseen mazes: many's minus few's", m)
     add("long vs short at large T", "long trajectories beat short ones at large T",
         f"many (long) better than short on unseen, T >= {late}", _paired(many_u, short_u, sign))
     el = _shuffle_loss(list(shuffles), runs.get("many", ""), sets.get("unseen", ""))
