@@ -10,7 +10,7 @@ from l2world.cli import main
 from l2world.demo import EVAL_SETS, TRAIN_SETS
 from l2world.report.report import RANGES
 
-pytestmark = pytest.mark.slow  # ~70 s: the 8k-env model's BME search dominates
+pytestmark = pytest.mark.slow  # ~90 s: the 8k-env model's BME search dominates
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +84,16 @@ def test_bme_table_is_the_mean_of_the_bme_rows(demo_out):
         bme = [v for _, _, metric, v in rows if metric == "bme"]
         assert int(envs) == len(bme)
         assert float(mean_bme) == pytest.approx(sum(bme) / len(bme), rel=5e-3)
+
+
+def test_diagnostics_stage_fills_the_report(demo_out):
+    """Every diagnostic of the demo ran or said why it could not at this scale, and the ones
+    that ran have their section in the report (and the page)."""
+    from l2world.demo import DIAGNOSTICS
+    done = (demo_out / "diagnostics" / "done.txt").read_text().splitlines()
+    assert done and len(done) == len(set(done)) <= len(DIAGNOSTICS)
+    md = (demo_out / "report" / "report.md").read_text()
+    html = (demo_out / "report" / "report.html").read_text()
+    for kind in {d.split()[0] for d in done}:
+        assert f"## Diagnostic: {kind}" in md, kind
+    assert "Diagnostic: shuffle" in html and "Diagnostic: horizon" in html

@@ -99,7 +99,7 @@ def _demo(a):
     from l2world.demo import demo
     demo(a.out or "demo-out", 1 / 16 if a.scale is None else a.scale, a.eval_scale,
          [p for i in (a.preset or ["cartpole", "cpu"]) for p in i.split(",")], a.set,
-         a.seed, a.workers, progress=not a.no_progress)
+         a.seed, a.workers, progress=not a.no_progress, diagnostics=not a.no_diagnostics)
 
 
 def _bench(a):
@@ -234,6 +234,9 @@ def parser() -> argparse.ArgumentParser:
                    help="maze: cpu (the top-down rung as raw cells, this machine), paper "
                    "(first-person, GPU), tiny / tiny-frames (smoke runs)")
     d.add_argument("--threads", type=int, default=1, help="maze: torch threads per stage")
+    d.add_argument("--no-diagnostics", action="store_true",
+                   help="cart-pole: skip the diagnostics stage (checkpoints, shuffle, horizon, "
+                   "predictive coding, memory map of the 4-envs and 8k models)")
     d.add_argument("--with-baselines", action="store_true",
                    help="maze: also train and evaluate the dreamer and nwm baselines")
     d.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
