@@ -151,7 +151,12 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
     axes[0][0].set_ylabel(label, fontsize=9 if len(label) > 40 else None)
     outside = dict(loc="upper left", bbox_to_anchor=(1.02, 1)) if len(models) * len(sets) > 6 \
         else {}
-    axes[0][-1].legend(title="training set (model)", fontsize=8, **outside)
+    seen = {}  # every panel's lines in one legend (a model may be missing from the last panel)
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
+    axes[0][-1].legend(list(seen.values()), list(seen), title="training set (model)",
+                       fontsize=8, **outside)
     fig.suptitle(title or f"Prediction error ({metric}) vs context (mean, 95% CI over envs)")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
@@ -301,7 +306,7 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
             md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]
     md += paper_tables(res, metric)
     md += k_step_figures(res, out, metric)
-    if metric == "mse":
+    if metric == "mse" and (res["metric"] == "bme").any():  # cart-pole: the simulator's BME
         pairs = bme_pairs(res)
         plot_bme(pairs, out / "bme.png")
         md += ["## Best-matching error (unseen environments)", "",
