@@ -32,22 +32,26 @@ training-set frames and the training steps.
 from __future__ import annotations
 
 import functools
+import json
 import multiprocessing as mp
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import TimeoutError as FuturesTimeout
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from tqdm import tqdm
+
+from l2world.config import build
+from l2world.data.format import read_json
 from l2world.data.maze import generate_maze
 from l2world.data.maze_sets import custom_name, eval_name
 from l2world.data.maze_topdown import generate_topdown
 from l2world.errors import L2WorldError
 from l2world.eval.diagnose.memory import MemoryConfig, diagnose_memory
 from l2world.eval.diagnose.shuffle import ShuffleConfig, diagnose_shuffle
-from l2world.data.format import read_json
 from l2world.eval.evaluate import evaluate
 from l2world.eval.findings import write_roles
-from l2world.config import build
 from l2world.report.report import report
 from l2world.report.strips import StripsConfig
 from l2world.train.config import build_run_config
@@ -145,14 +149,40 @@ def _strips(runs, dataset, out, cfg):
         strips(runs, dataset, out, cfg)
 
 
-class _Stages:
-    """Stages in `workers` processes, in submission order; serial (in this process) at 1."""
+def _last_step(run_dir: Path) -> int:
+    """The last logged step of a training run (0 before its first log line)."""
+    try:
+        lines = (Path(run_dir) / "metrics.jsonl").read_text().splitlines()
+        return int(json.loads(lines[-1])["step"]) if lines else 0
+    except (OSError, ValueError, KeyError):  # not started, or a line being written
+        return 0
 
-    def __init__(self, workers: int, log):
-        self.log = log
+
+class _Stages:
+    """Stages in `workers` processes, in submission order; serial (in this process) at 1.
+    Trainings in worker processes run without bars (two would overwrite each other); one bar
+    here follows their logged steps (``watch``), polled every ``poll_s`` seconds."""
+
+    def __init__(self, workers: int, log, progress: bool = True, poll_s: float = 15.0):
+        self.log, self.poll_s = log, poll_s
         self.pool = (ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
                      if workers > 1 else None)
         self.futures = {}
+        self.watched: dict[Path, int] = {}  # run dir -> max steps
+        self.bar = None
+        self.progress = progress
+
+    def watch(self, run_dir: Path, max_steps: int) -> None:
+        self.watched[Path(run_dir)] = int(max_steps)
+
+    def _poll(self) -> None:
+        if not (self.progress and self.watched):
+            return
+        if self.bar is None:
+            self.bar = tqdm(total=sum(self.watched.values()), unit="step", dynamic_ncols=True,
+                            desc=f"train {len(self.watched)} models side by side")
+        self.bar.n = sum(min(_last_step(r), n) for r, n in self.watched.items())
+        self.bar.refresh()
 
     def submit(self, label: str, fn_name: str, *args, **kwargs):
         if self.pool is None:
@@ -168,14 +198,20 @@ class _Stages:
     def done(self):
         """Yield the labels of finished stages as they finish (a failed stage raises)."""
         while self.futures:
-            for f in as_completed(list(self.futures)):
-                label = self.futures.pop(f)
-                f.result()
-                self.log(label)
-                yield label
-                break
+            try:
+                f = next(as_completed(list(self.futures), timeout=self.poll_s))
+            except FuturesTimeout:
+                self._poll()
+                continue
+            label = self.futures.pop(f)
+            f.result()
+            self._poll()
+            self.log(label)
+            yield label
 
     def close(self):
+        if self.bar is not None:
+            self.bar.close()
         if self.pool is not None:
             self.pool.shutdown(cancel_futures=True)
 
@@ -244,9 +280,10 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     ev = dict(batch_size=p.eval_batch, restarts=p.restarts, restart_t_min=p.restart_from,
               threads=threads, progress=progress)
     shuffle = ShuffleConfig(contexts=p.shuffle_contexts, seed=seed)
-    stages = _Stages(p.jobs if workers > 1 else 1, log)
+    stages = _Stages(p.jobs if workers > 1 else 1, log, progress)
     try:
         for k, (run_dir, cfg, d) in runs.items():
+            stages.watch(run_dir, cfg.optim.max_steps)
             stages.submit(f"trained {k}", "train", cfg, d, run_dir, progress=progress)
         serial = stages.pool is None
         pending = list(runs) if serial else []  # serial: every run is trained by now
