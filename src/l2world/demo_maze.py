@@ -265,9 +265,7 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
         # the same frames per step as the long runs: batch x (long / short) short trajectories
         # (the same steps then mean the same training frames for every model)
         b = cfg.optim.batch_size * p.long_len // p.short_len
-        return build_run_config(model, list(p.model_presets),
-                                [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
-                                 *overrides, f"batch_size={b}"])
+        return replace(cfg, optim=replace(cfg.optim, batch_size=b))
 
     runs = {k: (out / "runs" / k, config(p.model, short=k == "short"), lat[k]) for k in names}
     for name in BASELINES if with_baselines else ():

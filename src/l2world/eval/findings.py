@@ -192,7 +192,6 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     add("EL vs ER under shuffling", "the EL model loses more under context shuffling than ER",
         "shuffle loss, many on unseen minus few on seen-few"
         + (f", T = {el[0]}, {el[1]:.0%} moved" if el else ""), m)
-    rows[-1]["horizon_control"] = hc
     return rows
 
 
