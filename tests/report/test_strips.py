@@ -10,7 +10,7 @@ import pytest
 import torch
 from PIL import Image
 
-from helpers import tiny_config, tiny_dataset
+from helpers import tiny_config, tiny_dataset, tiny_topdown_raw
 from l2world.cli import main
 from l2world.data.format import ShardedDataset
 from l2world.eval.results import read_results, result_files
@@ -125,16 +125,7 @@ def test_strips_refuse_models_without_frames_and_impossible_t(image_runs, raw_ru
 
 
 def test_strips_of_a_top_down_raw_set_draw_the_window_cells(tmp_path):
-    from l2world.data.maze_sets import custom_name, eval_name
-    from l2world.data.maze_topdown import generate_topdown
-    from l2world.train.config import build_run_config
-    name = custom_name(4, 40, 160, maze_size=7)
-    data = generate_topdown(name, tmp_path / "d", progress=False, view="topdown-raw", window=5)
-    ev = generate_topdown(eval_name(name, "unseen"), tmp_path / "u", progress=False,
-                          view="topdown-raw", window=5)
-    cfg = build_run_config("l2world-raw", ["tiny"], ["seq_len=0", "segment_len=20",
-                                                      "max_steps=2", "threads=1"])
-    run = train(cfg, data, tmp_path / "run", progress=False)
+    _, ev, run = tiny_topdown_raw(tmp_path)
     info = json.loads(strips([run], ev, tmp_path / "s", StripsConfig(t=(1, 10), k=3, n=2,
                                                                       search=4)).read_text())
     png = Image.open(tmp_path / "s" / info["png"])

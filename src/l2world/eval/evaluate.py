@@ -139,6 +139,8 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
                 "config": asdict(cfg), "seconds": None}
         if ds.manifest.get("kind") == "cartpole":
             info.update(_cartpole_bme(ds, writer, run, cfg.bme_transitions))
+        if ds.manifest.get("config", {}).get("view") == "topdown-raw":
+            info.update(_maze_references(ds, writer, spec, train_ids, cfg.batch_size))
         writer.commit()
     except BaseException:
         writer.abort()
@@ -170,6 +172,25 @@ def _write_batch(writer: ResultsWriter, model: WorldModel, x: dict, cfg: EvalCon
         grid = lambda v: np.broadcast_to(v, err.shape)[ok]  # noqa: E731
         writer.add(grid(env[:, None]), grid(seen[:, None]), grid(idx[:, None]),
                    grid(t[None, :]), k, metric, err[ok])
+
+
+def _maze_references(ds, writer: ResultsWriter, spec, train_ids: set, batch_size: int) -> dict:
+    """The top-down rung's reference learners and recall lag at every target, as k = 1 rows
+    beside the model's (``eval.references``: from the data alone, the same for every model)."""
+    from l2world.eval.references import reference_errors
+    window = int(ds.manifest["config"]["window"])
+    for a in range(0, len(ds), batch_size):
+        idx = np.arange(a, min(a + batch_size, len(ds)))
+        b = gather(ds, idx, None, 0, ["obs", "action", "pose", "task_id"])
+        ref = reference_errors(b["obs"], b["action"], b["pose"], window, spec.obs_scale)
+        t = np.arange(b["obs"].shape[1] - 1) + 1
+        grid = lambda v, shape: np.broadcast_to(v, shape).ravel()  # noqa: E731
+        seen = np.isin(b["task_id"], list(train_ids))
+        for metric, v in ref.items():
+            writer.add(grid(b["task_id"][:, None], v.shape), grid(seen[:, None], v.shape),
+                       grid(idx[:, None], v.shape), grid(t[None, :], v.shape), 1, metric,
+                       v.ravel())
+    return {"references": sorted(ref)}
 
 
 def _cartpole_bme(ds, writer: ResultsWriter, run: Path, n_transitions: int) -> dict:

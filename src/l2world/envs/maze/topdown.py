@@ -34,6 +34,22 @@ def agent_col(window: int) -> int:
     return (window - 1) // 2
 
 
+def window_cells(pose: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """pose [B, 3] (row, col, heading) -> (rows, cols) int64 [B, window^2]: the grid cell of
+    every cell of the egocentric window, row-major (window row 0 is the farthest ahead; the
+    agent stands in the bottom row at ``agent_col``); cells past the border lie outside
+    [0, n). The geometry of ``TopDownView.render`` and of the ideal map learner
+    (``eval.references``)."""
+    pose = np.asarray(pose, dtype=np.int64).reshape(-1, 3)
+    i, j = np.mgrid[0:window, 0:window]
+    fwd = (window - 1 - i).ravel()  # cells ahead of the agent
+    lat = (j - agent_col(window)).ravel()  # cells to its right
+    d, right = DIRS[pose[:, 2]], DIRS[(pose[:, 2] + 1) % 4]
+    rows = pose[:, 0:1] + fwd * d[:, 0:1] + lat * right[:, 0:1]
+    cols = pose[:, 1:2] + fwd * d[:, 1:2] + lat * right[:, 1:2]
+    return rows, cols
+
+
 def step_cell(grid: np.ndarray, pose: np.ndarray, action: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
     """Batched dynamics. pose int64 [B, 3] (row, col, heading), action [B] -> (new pose [B, 3],
@@ -93,9 +109,6 @@ class TopDownView:
         cells = np.clip(np.rint(cells), 0, 255).astype(np.uint8)
         # per heading, each cell's patch turned so that the heading points up on the page
         self.cells = np.stack([np.rot90(cells, k=h + 1, axes=(2, 3)) for h in range(4)])
-        i, j = np.mgrid[0:window, 0:window]
-        self.fwd = (window - 1 - i).ravel()  # cells ahead of the agent
-        self.lat = (j - agent_col(window)).ravel()  # cells to its right
 
     @property
     def resolution(self) -> int:
@@ -103,12 +116,9 @@ class TopDownView:
 
     def render(self, pose: np.ndarray) -> np.ndarray:
         pose = np.asarray(pose, dtype=np.int64).reshape(-1, 3)
-        h = pose[:, 2:3]
-        d, right = DIRS[h[:, 0]], DIRS[(h[:, 0] + 1) % 4]
-        rows = pose[:, 0:1] + self.fwd * d[:, 0:1] + self.lat * right[:, 0:1] + self.pad
-        cols = pose[:, 1:2] + self.fwd * d[:, 1:2] + self.lat * right[:, 1:2] + self.pad
+        rows, cols = window_cells(pose, self.window)
         p, w = self.cell_px, self.window
-        out = self.cells[h, rows, cols]  # [B, W*W, p, p, 3]
+        out = self.cells[pose[:, 2:3], rows + self.pad, cols + self.pad]  # [B, W*W, p, p, 3]
         out = out.reshape(-1, w, w, p, p, 3).transpose(0, 1, 3, 2, 4, 5)
         return np.ascontiguousarray(out.reshape(-1, w * p, w * p, 3))
 
