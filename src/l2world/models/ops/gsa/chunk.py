@@ -1,156 +1,66 @@
 """Chunk-wise parallel Gated Slot Attention for training.
 
-Both GSA passes are gated linear attentions over the same gates: pass 1 maps k -> s with the
-gate on the value side (slots M), pass 2 maps s -> v with the gate on the key side (slots M).
-Inside a chunk of C tokens both therefore need the same weights
+Both GSA passes are gated linear attentions over the same gates (pass 1: k -> s, gate on the
+value side; pass 2: s -> v, gate on the key side), so inside a chunk of C tokens both weight a
+pair j <= t by exp(b_t[m] - b_j[m]) s_j[m], b = within-chunk cumsum of g <= 0. Split at the
+chunk start, exp(b_t - b_j) = exp(b_t) * exp(-b_j), the intra-chunk parts become matmuls
+(per chunk and head, shapes [C, C] and [C, M]):
 
-    W[t, j, m] = exp(b_t[m] - b_j[m]) * s_j[m]   for j <= t,   b = within-chunk cumsum of g,
+    ok = exp(b) * (tril(q k^T) @ (exp(-b) s)  +  q @ hk_n)         pass 1, [C, M]
+    qv = softmax_m(ok);  p = qv * exp(b)
+    o  = tril(p @ (exp(-b) s)^T) @ v  +  p @ hv_n                   pass 2, [C, V]
 
-built per chunk as [C, C, M]. Every exponent is <= 0, so very negative gates underflow to 0
-instead of overflowing (no exp(-b_j) / exp(b_t) factorisation). Chunks are joined by a loop
-over chunk states, with writes weighted by exp(b_C - b_j) and states decayed by exp(b_C).
+with hk_n, hv_n the states at the chunk start (``scan.ScanStates``). This is the form of fla's
+GLA/GSA kernels at the sub-chunk level; on the CPU it keeps all the work in batched matmuls
+and a few elementwise passes over [.., C, M] tensors, which autograd differentiates.
 
-W is B * H * T * C * M numbers, far more than anything else here. Under plain autograd it and
-its exp would be stored for every layer (~2.5 GB per layer at B=32, T=1000, C=8, M=64) and
-most of the time would go to allocating them, so ``_SlotRead`` rebuilds W in cache-sized
-blocks, once in forward and once in backward, and stores only [.., C, M]-sized tensors.
+The split is exact in real arithmetic but needs exp(-b_j) to stay finite: it is used when
+every chunk's total decay -b_end is at most half the exponent range of the accumulation dtype
+(44 in fp32, 354 in fp64; so exp(-b) and the products it enters stay far from overflow and
+exp(b) from underflow), otherwise the whole call takes the exact pair-weight path
+(``chunk_exact.py``), which never forms exp(-b). At the layer's gate scale (logsigmoid / 8)
+a chunk of 64 tokens decays by 44 only if its gates average below -0.69 per token.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
-import torch.nn.functional as F
 
-from l2world.models.ops.gsa.naive import State, accumulation_dtype, check_inputs, zero_state
+from l2world.models.ops.gsa.chunk_exact import exact_chunks
+from l2world.models.ops.gsa.naive import State
+from l2world.models.ops.gsa.scan import Chunked, ScanStates, chunk_inputs
 
-
-def _to_chunks(x: torch.Tensor, pad: int, C: int, dtype: torch.dtype) -> torch.Tensor:
-    """[B, T, H, X] -> [B, H, N, C, X], zero-padded at the end of time."""
-    B, T, H, X = x.shape
-    x = F.pad(x.to(dtype), (0, 0, 0, 0, 0, pad))
-    return x.view(B, (T + pad) // C, C, H, X).permute(0, 3, 1, 2, 4).contiguous()
+PATHS = ("auto", "factorised", "exact")
 
 
-class _ScanStates(torch.autograd.Function):
-    """h_{n+1} = h_n * a_n + u_n over chunks; returns every h_n (n < N) and h_N.
-
-    h0 [B, H, P, R]; a [B, H, N, P or 1, R or 1] (the slot decay, broadcast over the other state
-    axis); u [B, H, N, P, R]. A Function rather than a Python loop under autograd so the states
-    are stored once (autograd would keep each h_n twice: for the product and for the stack)
-    and the backward is one reverse loop instead of N graph nodes.
-    """
-
-    @staticmethod
-    def forward(ctx, h0, a, u):
-        starts = u.new_empty(u.shape)
-        h = h0
-        for n in range(u.shape[2]):
-            starts[:, :, n] = h
-            h = torch.addcmul(u[:, :, n], h, a[:, :, n])
-        ctx.save_for_backward(a, starts)
-        return starts, h
-
-    @staticmethod
-    def backward(ctx, d_starts, d_final):
-        a, starts = ctx.saved_tensors
-        d_h = torch.zeros_like(starts[:, :, 0]) if d_final is None else d_final
-        d_u, d_a = torch.empty_like(starts), torch.empty_like(a)
-        for n in reversed(range(starts.shape[2])):
-            d_u[:, :, n] = d_h
-            d_a[:, :, n] = (d_h * starts[:, :, n]).sum_to_size(d_a[:, :, n].shape)
-            a_n = a[:, :, n]
-            d_h = d_h * a_n if d_starts is None else torch.addcmul(d_starts[:, :, n], d_h, a_n)
-        return d_h, d_a, d_u
+def span_limit(dtype: torch.dtype) -> float:
+    """Largest within-chunk decay -b_end the factorised path takes: half of log(max float)."""
+    return 0.5 * math.log(torch.finfo(dtype).max)
 
 
-# exp(-60) ~ 1e-26: far below the fp32 resolution of every sum a pair weight enters
-_EXP_FLOOR = -60.0
-
-
-def _pair_weights(b: torch.Tensor, s: torch.Tensor, keep_e: bool) -> tuple[torch.Tensor, ...]:
-    """b, s [..., C, M] -> (E, W) [..., C(t), C(j), M]: E = exp(b_t - b_j) masked to j <= t,
-    W = E * s_j. Without keep_e, W overwrites E (one buffer of this size instead of two)."""
+def factorised_chunks(x: Chunked) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Chunked inputs -> (o [B, H, N, C, V], final hk, final hv), the matmul form above."""
+    q, k, v, s, b = x.q, x.k, x.v, x.s, x.b
     C = b.shape[-2]
-    causal = torch.ones(C, C, dtype=b.dtype, device=b.device).tril_().unsqueeze(-1)
-    # paper: exp(b_t - b_j) exactly; here the exponent is clamped to [-60, 0] and the future
-    # zeroed after exp, because exp of -inf or of an underflowing argument takes a slow path
-    # on x86 (10-100x). Past exponents are <= 0 anyway (g <= 0), so the upper clamp only
-    # touches future entries, which the mask then zeroes.
-    e = (b.unsqueeze(-2) - b.unsqueeze(-3)).clamp_(_EXP_FLOOR, 0.0).exp_().mul_(causal)
-    return e, (e * s.unsqueeze(-3) if keep_e else e.mul_(s.unsqueeze(-3)))
+    causal = torch.ones(C, C, dtype=b.dtype, device=b.device).tril_()
+    decay_in = b.exp()  # [B, H, N, C, M], chunk start -> t, <= 1
+    s_rel = torch.exp(-b) * s  # write at j relative to the chunk start, >= s
+    chunk_decay = decay_in[:, :, :, -1]  # [B, H, N, M]
+    write_out = s_rel * chunk_decay.unsqueeze(3)  # write at j, as seen at the chunk end
 
+    hk_writes = k.transpose(-1, -2) @ write_out  # [B, H, N, K, M]
+    hk, hk_final = ScanStates.apply(x.hk0, chunk_decay.unsqueeze(-2), hk_writes)
+    qk = (q @ k.transpose(-1, -2)) * causal  # [B, H, N, C, C]
+    qv = ((qk @ s_rel + q @ hk) * decay_in).softmax(dim=-1)  # [B, H, N, C, M]
+    p = qv * decay_in
+    attn = (p @ s_rel.transpose(-1, -2)) * causal  # [B, H, N, C, C]
 
-def _pair_grads(p, e, s) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gradients w.r.t. (b, s) from p = dL/dW [..., C, C, M] (overwritten) and E; -> [..., C, M]."""
-    p = p.mul_(e)  # dL/dW * dW/ds_j
-    ds = p.sum(dim=-3)
-    p = p.mul_(s.unsqueeze(-3))  # dL/d(b_t - b_j)
-    return p.sum(dim=-2) - p.sum(dim=-3), ds
-
-
-def _contract_j(a: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """sum_j a[t, j] W[t, j, m]: a [n, C, C], W [n, C, C, M] -> [n, C, M]."""
-    return (a.unsqueeze(-2) @ w).squeeze(-2)
-
-
-def _contract_m(w: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-    """sum_m W[t, j, m] c[t, m]: W [n, C, C, M], c [n, C, M] -> [n, C, C]."""
-    return (w @ c.unsqueeze(-1)).squeeze(-1)
-
-
-def _row_blocks(n: int, row_numel: int) -> list[slice]:
-    """Slices of chunk rows whose W (row_numel numbers per row) fits in about 1 MiB of fp32:
-    W then stays in cache between its few elementwise passes, and freed blocks are reused by
-    the allocator instead of being page-faulted in afresh (the main cost at full size)."""
-    rows = max(1, _BLOCK_NUMEL // row_numel)
-    return [slice(i, min(i + rows, n)) for i in range(0, n, rows)]
-
-
-_BLOCK_NUMEL = 1 << 18
-
-
-class _SlotRead(torch.autograd.Function):
-    """The intra-chunk part of both passes, with the softmax that joins them:
-
-        qv[t] = softmax_m(ok_inter[t, m] + sum_j qk[t, j] W[t, j, m])     [..., C, M]
-        A[t, j] = sum_m qv[t, m] W[t, j, m]                               [..., C, C]
-
-    qk [..., C, C]; ok_inter, b, s [..., C, M]. One Function for both passes so that W is
-    built once per block in forward and once in backward, and never stored.
-    """
-
-    @staticmethod
-    def forward(ctx, qk, ok_inter, b, s):
-        C, M = b.shape[-2:]
-        qkf, okf, bf, sf = (y.reshape(-1, *y.shape[-2:]) for y in (qk, ok_inter, b, s))
-        qv, attn = torch.empty_like(okf), torch.empty_like(qkf)
-        for i in _row_blocks(bf.shape[0], C * C * M):
-            w = _pair_weights(bf[i], sf[i], keep_e=False)[1]
-            qv[i] = (okf[i] + _contract_j(qkf[i], w)).softmax(dim=-1)
-            attn[i] = _contract_m(w, qv[i])
-        qv, attn = qv.view_as(ok_inter), attn.view_as(qk)
-        ctx.save_for_backward(qk, qv, b, s)
-        return qv, attn
-
-    @staticmethod
-    def backward(ctx, d_qv, d_attn):
-        qk, qv, b, s = ctx.saved_tensors
-        C, M = b.shape[-2:]
-        d_qv = torch.zeros_like(qv) if d_qv is None else d_qv
-        d_attn = torch.zeros_like(qk) if d_attn is None else d_attn
-        flat = (y.reshape(-1, *y.shape[-2:]) for y in (qk, qv, b, s, d_qv, d_attn))
-        qkf, qvf, bf, sf, dqvf, daf = flat
-        d_qk, d_ok, d_b, d_s = (torch.empty_like(y) for y in (qkf, qvf, bf, sf))
-        for i in _row_blocks(bf.shape[0], C * C * M):
-            e, w = _pair_weights(bf[i], sf[i], keep_e=True)
-            dq = dqvf[i] + _contract_j(daf[i], w)
-            d_ok[i] = qvf[i] * (dq - (dq * qvf[i]).sum(dim=-1, keepdim=True))  # softmax backward
-            d_qk[i] = _contract_m(w, d_ok[i])
-            # dL/dW = qk[t, j] d_ok[t, m] + d_attn[t, j] qv[t, m], written into W's buffer
-            p = torch.mul(qkf[i].unsqueeze(-1), d_ok[i].unsqueeze(-2), out=w)
-            p.addcmul_(daf[i].unsqueeze(-1), qvf[i].unsqueeze(-2))
-            d_b[i], d_s[i] = _pair_grads(p, e, sf[i])
-        return d_qk.view_as(qk), d_ok.view_as(qv), d_b.view_as(b), d_s.view_as(s)
+    hv_writes = write_out.transpose(-1, -2) @ v  # [B, H, N, M, V]
+    hv, hv_final = ScanStates.apply(x.hv0, chunk_decay.unsqueeze(-1), hv_writes)
+    o = p @ hv + attn @ v  # [B, H, N, C, V]
+    return o, hk_final, hv_final
 
 
 def check_gates(g: torch.Tensor) -> None:
@@ -172,6 +82,30 @@ def check_gates(g: torch.Tensor) -> None:
                          "literally")
 
 
+def pick_path(x: Chunked, path: str = "auto") -> str:
+    """"factorised" when every chunk's decay fits ``span_limit`` (or when asked), else "exact"."""
+    if path not in PATHS:
+        raise ValueError(f"path must be one of {PATHS}, got {path!r}")
+    if path != "auto":
+        return path
+    if torch.compiler.is_compiling() or x.b.numel() == 0:
+        return "factorised"
+    worst = -x.b[:, :, :, -1].detach().amin()
+    return "exact" if worst > span_limit(x.b.dtype) else "factorised"
+
+
+def gsa_chunk_path(q, k, v, s, g, scale=None, initial_state=None, output_final_state=False,
+                   chunk_size: int = 16, path: str = "auto"):
+    """``gsa_chunk`` with the path chosen by the caller: "auto" (as gsa_chunk), "factorised"
+    (for tests of the fast path; inexact where a chunk decays past ``span_limit``) or "exact"
+    (the pair-weight form, the bench's reference)."""
+    check_gates(g)
+    x = chunk_inputs(q, k, v, s, g, scale, initial_state, chunk_size)
+    run = factorised_chunks if pick_path(x, path) == "factorised" else exact_chunks
+    o, hk, hv = run(x)
+    return x.output(o), ((hk, hv) if output_final_state else None)
+
+
 def gsa_chunk(
     q: torch.Tensor,
     k: torch.Tensor,
@@ -185,37 +119,6 @@ def gsa_chunk(
 ) -> tuple[torch.Tensor, State | None]:
     """Same contract as ``gsa_naive``; any T >= 1 (padded internally to a multiple of C).
 
-    Padding uses g = 0 (no decay) and s = k = v = 0 (no write), so it leaves outputs of real
-    tokens and the final state unchanged. Refuses g > 0 (``check_gates``): the pair weights
-    below clamp exp(b_t - b_j) to <= 1, which is exact only for g <= 0.
+    Refuses g > 0 (``check_gates``): both paths rely on exp(b_t - b_j) <= 1 for j <= t.
     """
-    B, T, H, K, V, M = check_inputs(q, k, v, s, g, initial_state)
-    check_gates(g)
-    out_dtype, acc = q.dtype, accumulation_dtype(q.dtype)
-    scale = K**-0.5 if scale is None else scale
-    C = chunk_size
-    pad = (-T) % C
-    q, k, v, s, g = (_to_chunks(x, pad, C, acc) for x in (q, k, v, s, g))
-    if initial_state is None:
-        hk0, hv0 = zero_state(B, H, K, V, M, q.device, acc)
-    else:
-        hk0, hv0 = (x.to(acc) for x in initial_state)
-
-    b = g.cumsum(dim=3)  # [B, H, N, C, M]
-    b_end = b[:, :, :, -1]  # [B, H, N, M]
-    decay_in = b.exp()  # start of chunk -> token t
-    write_out = (b_end.unsqueeze(3) - b).exp() * s  # write at j, as seen at the chunk end
-    chunk_decay = b_end.exp()
-
-    q = q * scale
-    hk_writes = k.transpose(-1, -2) @ write_out  # [B, H, N, K, M]
-    hk, hk_final = _ScanStates.apply(hk0, chunk_decay.unsqueeze(-2), hk_writes)
-    qk = q @ k.transpose(-1, -2)  # [B, H, N, C, C]
-    qv, attn = _SlotRead.apply(qk, (q @ hk) * decay_in, b, s)  # [B, H, N, C, M], [.., C, C]
-
-    hv_writes = write_out.transpose(-1, -2) @ v  # [B, H, N, M, V]
-    hv, hv_final = _ScanStates.apply(hv0, chunk_decay.unsqueeze(-1), hv_writes)
-    o = (qv * decay_in) @ hv + attn @ v  # [B, H, N, C, V]
-
-    o = o.permute(0, 2, 3, 1, 4).reshape(B, T + pad, H, V)[:, :T].to(out_dtype)
-    return o, ((hk_final, hv_final) if output_final_state else None)
+    return gsa_chunk_path(q, k, v, s, g, scale, initial_state, output_final_state, chunk_size)
