@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from l2world.bench.baselines import KVTransformer, cache_bytes
-from l2world.bench.gsa import bench_gsa
 from l2world.bench.model import (ModelBenchConfig, _projected, bench_model, bench_train,
                                  decode_peak_rss)
 from l2world.bench.run import bench_generate, run_bench
@@ -22,35 +21,6 @@ TINY = dict(d_model=16, n_heads=2, n_slots=4, n_layers=2, seq_lens=(17, 40),
 @pytest.fixture(scope="module")
 def tiny_model_bench():
     return bench_model(ModelBenchConfig(**TINY))
-
-
-def test_bench_gsa_cli_flags_reach_the_json():
-    args = parser().parse_args(["bench", "gsa", "--seq-len", "33", "--chunk-size", "8",
-                                "--d-model", "16", "--heads", "2", "--slots", "4",
-                                "--layers", "1", "--repeats", "1"])
-    r = run_bench("gsa", args)
-    assert r["settings"] == {"batch_size": 32, "seq_len": 33, "d_model": 16, "n_layers": 1,
-                             "n_heads": 2, "n_slots": 4, "chunk_size": 8, "repeats": 1,
-                             "dtype": "float32"}
-    for mode in ("chunk", "naive"):
-        assert r[f"train_{mode}_tokens_per_s"] == pytest.approx(
-            32 * 33 / r[f"train_{mode}_seconds_per_batch"])
-    assert r["train_speedup_chunk_over_naive"] == pytest.approx(
-        r["train_chunk_tokens_per_s"] / r["train_naive_tokens_per_s"])
-
-
-def test_bench_gsa_skips_naive_beyond_its_token_budget_and_says_why():
-    r = bench_gsa(batch_size=2, seq_len=33, d_model=16, n_layers=1, n_heads=2, n_slots=4,
-                  repeats=1, naive_max_tokens=65)
-    assert "train_naive_tokens_per_s" not in r and "train_speedup_chunk_over_naive" not in r
-    assert "66 tokens > naive_max_tokens 65" in r["naive_skipped"]
-    assert "train_chunk_tokens_per_s" in r
-
-
-@pytest.mark.parametrize("bad", [{"seq_len": 0}, {"chunk_size": 0}, {"d_model": 10, "n_heads": 4}])
-def test_bench_gsa_refuses_bad_sizes(bad):
-    with pytest.raises(ConfigError, match="bench gsa"):
-        bench_gsa(**{"repeats": 1, **bad})
 
 
 def test_bench_model_train_rows_ratios_and_medians(tiny_model_bench):

@@ -16,13 +16,20 @@ def add_bench_args(parser) -> None:
     add("--d-model", type=int, help="gsa, model: width D (default 128)")
     add("--heads", type=int, help="gsa, model: heads H (default 4)")
     add("--slots", type=int, help="gsa, model: GSA slots per head M (default 64)")
-    add("--layers", type=int, help="gsa, model: layers L (default 4)")
+    add("--layers", type=int, help="model: layers L (default 4)")
     add("--chunk-size", type=int, help="gsa, model: chunk size C of the chunk form (default 16)")
-    add("--seq-len", type=int, help="gsa: sequence length T (default 200)")
+    add("--seq-len", type=int, help="gsa: one sequence length T (instead of --seq-lens)")
     add("--repeats", type=int, help="gsa, model: timed repeats (default 3 / 5)")
-    add("--seq-lens", type=ints, metavar="T,T,...", help="model: training T list (1000,4000,10000)")
-    add("--tokens-per-batch", type=int, help="model: training batch B = this // T (default 8192)")
-    add("--threads", type=ints, metavar="N,N", help="model: torch thread counts (default 1,2)")
+    add("--seq-lens", type=ints, metavar="T,T,...",
+        help="gsa, model: training T list (gsa 1000,4000,16000; model 1000,4000,10000)")
+    add("--tokens-per-batch", type=int,
+        help="gsa, model: training batch B = this // T (gsa 16000, model 8192)")
+    add("--threads", type=ints, metavar="N,N",
+        help="gsa, model: torch thread counts (gsa 1, model 1,2)")
+    add("--variants", type=lambda text: tuple(text.split(",")), metavar="NAME,NAME",
+        help="gsa: chunk,chunk-exact,naive,fla-naive,sdpa (default all)")
+    add("--compile", dest="compile_gsa", action="store_true",
+        help="gsa: also time torch.compile of gsa_chunk (minutes of compiling)")
     add("--max-seconds", type=float, help="model: skip a variant projected slower per call (30)")
     add("--positions", type=ints, metavar="P,P", help="model: inference positions (100,10000)")
     add("--decode-steps", type=int, help="model: steps per inference sample (default 32)")
