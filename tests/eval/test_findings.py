@@ -3,7 +3,7 @@ report carries them with the controls."""
 
 import numpy as np
 
-from l2world.eval.findings import findings_section, maze_findings, write_roles
+from l2world.eval.findings import VERDICTS, findings_section, maze_findings, write_roles
 from l2world.eval.results import ResultsWriter, read_results
 
 SETS = {"unseen": "eval-unseen-x", "seen-many": "eval-seen-many", "seen-few": "eval-seen-few"}
@@ -12,9 +12,15 @@ ROLES = {"plan": "test", "late": 101, "runs": {"many": "many", "few": "few", "sh
 T = np.arange(1, 300)
 
 
-def _write(out, run, dataset, curve, envs, copy=None, restart=None, seed=0):
+OLD = (T > 150) & (T % 2 == 0)  # targets whose view and action recur 150 steps back
+
+
+def _write(out, run, dataset, curve, envs, copy=None, restart=None, seed=0, ideal=None,
+           recall=None):
     """One results file: per env, metric(t) = curve(t) + small env noise (mse, lower is better);
-    ``restart``: mse@w100 = curve(t) + restart (positions t >= 101)."""
+    ``restart``: mse@w100 = curve(t) + restart (positions t >= 101); ``ideal``: (w100, all),
+    the ideal learners' errors; ``recall``: the model's error on OLD targets times this (and
+    their recall_lag rows, 150 there, -1 elsewhere)."""
     rng = np.random.default_rng(seed)
     w = ResultsWriter(out / f"{run}__{dataset}__step0000010__seed0.parquet", run, f"{run}-set",
                       dataset, 10, 0)
@@ -22,6 +28,12 @@ def _write(out, run, dataset, curve, envs, copy=None, restart=None, seed=0):
         noise = rng.normal(0, 0.002)
         v = curve(T) + noise + rng.normal(0, 0.001, len(T))
         ids = np.full(len(T), f"env{e}")
+        if recall is not None:
+            v = np.where(OLD, v * recall, v)
+            w.add(ids, False, e, T, 1, "recall_lag", np.where(OLD, 150, -1))
+        if ideal is not None:
+            for name, value in zip(("mse_ideal_w100", "mse_ideal_all"), ideal):
+                w.add(ids, False, e, T, 1, name, value + rng.normal(0, 0.001, len(T)))
         w.add(ids, np.zeros(len(T), bool), np.full(len(T), e), T, 1, "mse", v)
         if copy is not None:
             w.add(ids, np.zeros(len(T), bool), np.full(len(T), e), T, 1, "mse_copy_last",
@@ -44,7 +56,8 @@ def _paper_like(tmp_path):
     learns = lambda t: 0.3 - 0.2 * np.minimum(np.log10(t), 2.5) / 2.5  # noqa: E731
     flat = lambda t: 0.28 + 0 * t  # noqa: E731
     short = lambda t: 0.3 - 0.2 * np.minimum(np.log10(t), 2) / 2.5 + (t > 100) * 0.02  # noqa
-    _write(tmp_path, "many", SETS["unseen"], learns, 8, copy=0.25, restart=0.03)
+    _write(tmp_path, "many", SETS["unseen"], learns, 8, copy=0.25, restart=0.03,
+           ideal=(0.06, 0.01), recall=0.3)
     _write(tmp_path, "few", SETS["unseen"], flat, 8, seed=1, restart=0.0)
     _write(tmp_path, "short", SETS["unseen"], short, 8, seed=2)
     _write(tmp_path, "many", SETS["seen-few"], lambda t: 0.2 + 0 * t, 4, seed=3)
@@ -57,26 +70,46 @@ def test_every_finding_shown_on_paper_like_results(tmp_path):
     shuffles = _paper_like(tmp_path)
     res = read_results(sorted(tmp_path.glob("*.parquet")))
     rows = maze_findings(res, ROLES, "mse", shuffles)
-    assert len(rows) == 9
-    assert [r["verdict"] for r in rows] == ["shown"] * 9, [(r["finding"], r["measured"])
-                                                           for r in rows]
+    assert len(rows) == 10
+    assert len({r["check"] for r in rows}) == 10  # no check listed twice
+    assert [r["verdict"] for r in rows] == ["shown"] * 10, [(r["finding"], r["measured"])
+                                                            for r in rows]
     hc = rows[2 + 1]  # the horizon control, sign turned so that positive = full context better
     assert abs(hc["value"]["mean"] - 0.03) < 0.005
+    by = {r["finding"]: r["value"]["mean"] for r in rows}
+    assert abs(by["long-memory gain captured"] - 0.03 / 0.05) < 0.05  # of ideal w100 - all
+    assert abs(by["recallable-old vs new"] - 0.3) < 0.05  # old / new
 
 
 def test_reversed_results_are_not_shown_and_missing_rows_not_measured(tmp_path):
     # the few model now wins on unseen mazes and the many model learns nothing
     flat = lambda t: 0.3 + 0 * t  # noqa: E731
-    _write(tmp_path, "many", SETS["unseen"], flat, 8, restart=-0.01)
+    _write(tmp_path, "many", SETS["unseen"], flat, 8, restart=-0.01, ideal=(0.06, 0.01),
+           recall=1.0)
     _write(tmp_path, "few", SETS["unseen"], lambda t: 0.2 + 0 * t, 8, seed=1)
     res = read_results(sorted(tmp_path.glob("*.parquet")))
     rows = {r["finding"]: r for r in maze_findings(res, ROLES, "mse", [])}
-    assert rows["many vs few, unseen"]["verdict"] == "not shown"
-    assert rows["old context is used (horizon control)"]["verdict"] == "not shown"
+    assert {r["verdict"] for r in rows.values()} <= set(VERDICTS)
+    # the interval excludes 0 on the wrong side: opposite, not merely not shown
+    assert rows["many vs few, unseen"]["verdict"] == "opposite"
+    assert rows["old context is used (horizon control)"]["verdict"] == "opposite"
+    assert rows["long-memory gain captured"]["verdict"] == "opposite"  # restarting helps
+    assert rows["recallable-old vs new"]["verdict"] == "opposite"  # old / new = 1 > 0.5
     assert rows["many vs short, unseen"]["verdict"] == "not measured"  # no short results
     assert rows["gain over copy-last rises with T"]["verdict"] == "not measured"  # no copy rows
     assert rows["EL vs ER under shuffling"]["verdict"] == "not measured"
     assert rows["few flat on unseen"]["verdict"] == "not measured"  # few has no restart rows
+
+
+def test_recall_between_the_floor_and_the_goal_is_not_shown_and_no_references_not_measured(
+        tmp_path):
+    flat = lambda t: 0.3 + 0 * t  # noqa: E731
+    _write(tmp_path, "many", SETS["unseen"], flat, 8, restart=0.0, recall=0.5)
+    res = read_results(sorted(tmp_path.glob("*.parquet")))
+    rows = {r["finding"]: r for r in maze_findings(res, ROLES, "mse", [])}
+    assert rows["recallable-old vs new"]["verdict"] == "not shown"  # 0.5: on the line
+    assert rows["long-memory gain captured"]["verdict"] == "not measured"  # no ideal rows
+    assert maze_findings(res, ROLES, "psnr", [])[-1]["finding"] == "EL vs ER under shuffling"
 
 
 def test_report_section_states_what_is_not_shown_beside_the_controls(tmp_path):

@@ -127,9 +127,10 @@ def test_reference_errors_take_every_trajectory_apart():
 def test_evaluate_writes_the_references_of_a_top_down_raw_set(tmp_path):
     from l2world.eval.evaluate import evaluate
     from l2world.eval.results import read_results
+    from l2world.report.report import report
     _, ev, run = tiny_topdown_raw(tmp_path)
-    res = read_results([evaluate(run, ev, tmp_path / "res", progress=False, contexts=(10,),
-                                 horizons=(1,))])
+    path = evaluate(run, ev, tmp_path / "res", progress=False, contexts=(10,), horizons=(1,))
+    res = read_results([path])
     ds = ShardedDataset(ev)
     b = gather(ds, np.arange(len(ds)), None, 0, ["obs", "action", "pose"])
     ref = reference_errors(b["obs"], b["action"], b["pose"], 5, SCALE)
@@ -143,3 +144,10 @@ def test_evaluate_writes_the_references_of_a_top_down_raw_set(tmp_path):
     # the recall learner is exact wherever the view and action recur
     rec = res["value"][res["metric"] == "mse_recall"]
     assert (rec == 0).any()
+    # the report draws them beside copy-last and splits the error by recall tag
+    md = report([path], tmp_path / "rep").read_text()
+    assert "Reference: ideal, all memory (`mse_ideal_all`)" in md
+    assert "## Error by recall tag (T >= 101)" not in md  # 40 steps: no target at T >= 101
+    from l2world.report.tables import recall_tag_section
+    table = "\n".join(recall_tag_section(res, "mse", t_min=1))
+    assert "| eval-unseen-" in table and table.count("%") >= 3

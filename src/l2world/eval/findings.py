@@ -9,10 +9,12 @@ many mazes, short trajectories; all three with the same number of frames); evalu
 same evaluation trajectories go through every model, so per environment the difference of the
 two models' mean metric over the positions in range is taken first, then the mean and 95 %
 t-interval over environments (``eval.stats``). A finding is "shown" when the interval excludes
-0 on the paper's side, "not shown" otherwise, "not measured" when the results lack its rows.
+0 on the paper's side, "opposite" when it excludes 0 on the other side, "not shown" otherwise,
+"not measured" when the results lack its rows.
 
 The findings (paper -> check):
-1. many-env long training is best on unseen mazes -> many beats few and short at T >= late;
+1. many-env long training is best on unseen mazes, and long trajectories beat short ones at
+   large T -> many beats few, and short, at T >= late (one row each);
 2. its gain over copy-last keeps rising with T -> (copy - model) at T >= late exceeds the same
    at T in [2, 10] (per env, paired);
 3. old context is used -> the horizon control: full context beats the model restarted w steps
@@ -22,10 +24,21 @@ The findings (paper -> check):
 5. ... and flat on unseen ones -> on unseen mazes, the horizon control's gain (full context
    against the model restarted w steps back, the largest w) is smaller for few than for many
    (paired per env); a trend of the error over T would mix the state's warm-up into it;
-6. long trajectories beat short ones at large T -> many beats short on unseen at T >= late;
+6. (folded into 1: many vs short at T >= late is that check);
 7. the EL model loses more under context shuffling than the ER model -> the shuffle loss of
    many on unseen mazes exceeds that of few on its seen mazes, at the largest shuffled T (the
    two are different sets, so the interval is the unpaired sqrt(ci_a^2 + ci_b^2)).
+
+Against the top-down rung's ideal learners (``eval.references``, MSE only; not in the paper):
+8. the model captures the long-memory gain that the task offers -> (many restarted w back -
+   many) / (ideal at w - ideal with all memory), w the largest restart window that has an ideal
+   learner (100), many on unseen mazes at t >= late: a ratio of env means with its paired
+   delta-method interval (``_ratio``); shown when it excludes 0 (1 is all that memory allows);
+9. it recalls what it saw long ago -> its error on recallable-old targets (the same window and
+   action more than 100 steps back, ``data.revisits``) at most 0.5 x its error on new ones,
+   many on unseen mazes at t >= late: old / new as a ratio of env means, shown when the
+   interval lies below 0.5 (a model that does not recall sits near 0.9: recallable views are
+   also easier ones).
 """
 
 from __future__ import annotations
@@ -36,12 +49,15 @@ from pathlib import Path
 import numpy as np
 
 from l2world.eval.control import horizon_control
+from l2world.eval.references import error_by_tag, ideal_name
 from l2world.eval.results import ResultsError
 from l2world.eval.stats import mean_ci, per_env_mean
 
 DEMO_FILE = "demo-maze.json"
 HIGHER_IS_BETTER = {"psnr", "ssim"}
 COPY_LAST = {"psnr": "psnr_copy_last", "mse": "mse_copy_last"}
+VERDICTS = ("shown", "not shown", "opposite", "not measured")
+RECALL_RATIO = 0.5  # finding 9: old / new error at most this
 
 
 def read_roles(results) -> dict | None:
@@ -83,11 +99,33 @@ def _paired(a: dict, b: dict, sign: float) -> tuple[float, float, int] | None:
     return mean, ci, len(common)
 
 
+def _ratio(num: dict, den: dict) -> tuple[float, float, int] | None:
+    """mean(num) / mean(den) over the common envs, and the half-width of its paired 95 %
+    interval by the delta method (the t-interval of num_e - R den_e, over mean(den))."""
+    common = sorted(set(num) & set(den))
+    a, b = (np.array([d[e] for e in common]) for d in (num, den))
+    if len(common) < 2 or b.mean() == 0:
+        return None
+    r = a.mean() / b.mean()
+    return float(r), mean_ci(a - r * b)[1] / abs(b.mean()), len(common)
+
+
+def _row(finding: str, paper: str, check: str, m, measured: str, signed=None) -> dict:
+    """One findings row; ``signed``: m as the verdict reads it (> 0: the paper's side), if
+    not m itself."""
+    return {"finding": finding, "paper": paper, "check": check, "measured": measured,
+            "verdict": _verdict(m if signed is None else signed),
+            "value": None if m is None else {"mean": m[0], "ci": m[1], "n_envs": m[2]}}
+
+
 def _verdict(m) -> str:
+    """m = (mean, ci, n) signed so that > 0 is the paper's direction (VERDICTS)."""
     if m is None:
         return "not measured"
     mean, ci = m[0], m[1]
-    return "shown" if np.isfinite(ci) and mean - ci > 0 else "not shown"
+    if not np.isfinite(ci):
+        return "not shown"
+    return "shown" if mean - ci > 0 else "opposite" if mean + ci < 0 else "not shown"
 
 
 def _fmt(m, unit: str, of: str = "envs") -> str:
@@ -126,15 +164,14 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
 
     def add(finding, paper, check, m):
         of = "trajectories" if "per trajectory" in check else "envs"
-        rows.append({"finding": finding, "paper": paper, "check": check,
-                     "measured": _fmt(m, unit, of), "verdict": _verdict(m),
-                     "value": None if m is None else {"mean": m[0], "ci": m[1], "n_envs": m[2]}})
+        rows.append(_row(finding, paper, check, m, _fmt(m, unit, of)))
 
     many_u, few_u, short_u = (late_of(r, "unseen") for r in ("many", "few", "short"))
     add("many vs few, unseen", "many-env training is best on unseen mazes",
         f"many better than few, T >= {late}", _paired(many_u, few_u, sign))
-    add("many vs short, unseen", "many-env long-trajectory training is best on unseen mazes",
-        f"many better than short, T >= {late}", _paired(many_u, short_u, sign))
+    add("many vs short, unseen", "many-env long-trajectory training is best on unseen mazes; "
+        "long trajectories beat short ones at large T",
+        f"many (long) better than short, T >= {late}", _paired(many_u, short_u, sign))
     copy = COPY_LAST.get(metric)
     gain_late = gain_early = None
     if copy:
@@ -182,8 +219,6 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     add("few flat on unseen", "the few-env model is flat on unseen mazes",
         f"gain of the full context over the model restarted {top['w'] if top else 'w'} steps "
         "back on unseen mazes: many's minus few's", m)
-    add("long vs short at large T", "long trajectories beat short ones at large T",
-        f"many (long) better than short on unseen, T >= {late}", _paired(many_u, short_u, sign))
     el = _shuffle_loss(list(shuffles), runs.get("many", ""), sets.get("unseen", ""))
     er = _shuffle_loss(list(shuffles), runs.get("few", ""), sets.get("seen-few", ""))
     m = None
@@ -192,6 +227,38 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     add("EL vs ER under shuffling", "the EL model loses more under context shuffling than ER",
         "shuffle loss, many on unseen minus few on seen-few"
         + (f", T = {el[0]}, {el[1]:.0%} moved" if el else ""), m)
+    if metric == "mse":
+        rows += _reference_rows(res, runs.get("many", ""), sets.get("unseen", ""), hc, late,
+                                t_max)
+    return rows
+
+
+def _reference_rows(res: dict, model: str, dataset: str, hc: list[dict], late: int,
+                    t_max: int) -> list[dict]:
+    """Findings 8 and 9 (module docstring): the many model against the ideal learners."""
+    have = set(res["metric"].tolist())
+    hc = [r for r in hc if ideal_name(r["w"]) in have and ideal_name(None) in have]
+    m = w = None
+    if hc:
+        w = max(r["w"] for r in hc)
+        gain = {e: -v for e, v in next(r for r in hc if r["w"] == w)["per_env"].items()}
+        ideal = {k: _env_means(res, model, dataset, ideal_name(k), late, t_max)
+                 for k in (w, None)}
+        m = _ratio(gain, {e: v - ideal[None][e] for e, v in ideal[w].items()
+                          if e in ideal[None]})
+    rows = [_row("long-memory gain captured",
+                 "(not in the paper) the model uses what old context can give",
+                 f"(many restarted {w or 'w'} back - many) / (ideal learner with memory "
+                 f"{w or 'w'} - with all), many, unseen, T >= {late}", m,
+                 "-" if m is None else f"{m[0]:.3g} ± {m[1]:.2g} of the gain ({m[2]} envs)")]
+    tags = error_by_tag(res, "mse", model, dataset, late)
+    m = None if tags is None else _ratio(tags["old"]["per_env"], tags["new"]["per_env"])
+    rows.append(_row("recallable-old vs new",
+                     "(not in the paper) the model recalls views seen long ago",
+                     f"error on recallable-old targets (same view and action > 100 steps back) "
+                     f"<= {RECALL_RATIO} x on new ones, many, unseen, T >= {late}", m,
+                     "-" if m is None else f"old / new = {m[0]:.3g} ± {m[1]:.2g} ({m[2]} envs)",
+                     None if m is None else (RECALL_RATIO - m[0], *m[1:])))
     return rows
 
 
@@ -201,15 +268,20 @@ def findings_markdown(rows: list[dict], roles: dict, metric: str) -> list[str]:
           f"Plan `{roles.get('plan', '?')}`, metric `{metric}`"
           f" ({'higher' if metric in HIGHER_IS_BETTER else 'lower'} is better); every "
           "interval is a 95% t-interval over environments of paired per-environment "
-          "differences (eval/findings.py). Positive = the paper's direction.", "",
+          "differences (eval/findings.py). Positive = the paper's direction; \"opposite\": "
+          "the interval excludes 0 on the other side. Rows against the ideal learners "
+          "(top-down sets) are ratios of env means with their paired delta-method interval.",
+          "",
           "| finding | check | measured | verdict |", "|---|---|---|---|"]
     md += [f"| {r['paper']} | {r['check']} | {r['measured']} | **{r['verdict']}** |"
            for r in rows]
     missing = [r for r in rows if r["verdict"] != "shown"]
+    names = [r["finding"] + (" (opposite)" if r["verdict"] == "opposite" else "")
+             for r in missing]
     md += [""]
     if missing:
         md += [f"**At this budget {len(missing)} of {len(rows)} checks do not show the paper's "
-               f"finding** ({', '.join(r['finding'] for r in missing)}). "
+               f"finding** ({', '.join(names)}). "
                + roles.get("note", "The larger preset (`l2world demo maze --plan paper`) is "
                            "the one to run on a GPU.")]
     else:

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 from l2world.errors import L2WorldError  # noqa: E402
 from l2world.eval.aggregate import bme_pairs, error_in_range, error_vs_context  # noqa: E402
 from l2world.eval.results import read_results, result_files  # noqa: E402
-from l2world.report.tables import paper_tables  # noqa: E402
+from l2world.report.tables import paper_tables, recall_tag_section  # noqa: E402
 from l2world.report.html import write_html  # noqa: E402
 from l2world.data.format import read_json  # noqa: E402
 from l2world.eval.findings import findings_section  # noqa: E402
@@ -46,6 +46,13 @@ REFERENCES = {"psnr": {"psnr_copy_last": ("copy last frame", ":"),
                        "psnr_vae": ("VAE ceiling", "-.")},
               "mse": {"mse_copy_last": ("copy last frame", ":"),
                       "mse@w1": ("model at T=1", "--")}}
+# reference learners computed from the data alone (the same for every model on a set: drawn
+# once per panel, in grey; eval.references, top-down raw maze sets)
+DATA_REFERENCES = {"mse": {"mse_ideal_w1": ("ideal learner, memory 1", (0, (1, 1)), "0.65"),
+                           "mse_ideal_w10": ("ideal, memory 10", (0, (3, 1)), "0.5"),
+                           "mse_ideal_w100": ("ideal, memory 100", (0, (6, 2)), "0.35"),
+                           "mse_ideal_all": ("ideal, all memory", "-", "0.2"),
+                           "mse_recall": ("recall learner", "-.", "0.45")}}
 
 
 def pick_metric(res: dict, metric: str | None = None) -> str:
@@ -108,9 +115,12 @@ def _plain_log_ticks(ax, t) -> None:
 
 
 def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
-                          title: str | None = None, ylabel: str | None = None) -> None:
+                          title: str | None = None, ylabel: str | None = None,
+                          data_refs=None) -> None:
     """Curves of ``metric`` vs T per dataset panel; ``refs`` {label: (curves, line style)} are
-    drawn in the colour of their model, thinner, with their own line style."""
+    drawn in the colour of their model, thinner, with their own line style; ``data_refs``
+    {label: (curves, line style, grey)} once per panel (the first model's curve: they are the
+    same for every model)."""
     datasets = _ordered([c["dataset"] for c in curves], DATASET_ORDER)
     by = _series(curves)
     models = _ordered([c[by] for c in curves], TRAIN_ORDER)
@@ -122,7 +132,9 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
     fig, axes = plt.subplots(1, len(datasets), figsize=(max(4.6 * len(datasets), 7.5), 3.8),
                              sharey=True, squeeze=False)
     refs = refs or {}
-    means = np.concatenate([c["mean"] for c in curves])
+    data_refs = data_refs or {}
+    means = np.concatenate([c["mean"] for c in curves]
+                           + [c["mean"] for v in data_refs.values() for c in v[0]])
     means = means[np.isfinite(means) & (means > 0)]
     log_y = metric not in HIGHER_IS_BETTER
     # at most 4 decades below the largest mean: ideal learners can reach ~0 on seen envs
@@ -140,6 +152,10 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
             for c in (c for c in ref_curves if c["dataset"] == ds and c[by] in col):
                 ax.plot(c["T"], c["mean"], color=col[c[by]], ls=style, lw=1, alpha=0.8,
                         label=f"{label} ({c['model']})")
+        for label, (ref_curves, style, grey) in data_refs.items():
+            c = next((c for c in ref_curves if c["dataset"] == ds), None)
+            if c is not None:
+                ax.plot(c["T"], c["mean"], color=grey, ls=style, lw=1.2, label=label)
         # limits from the means: with few envs (the seen set has 4) the CI band is wide and
         # would otherwise squash the curves
         ax.set(xscale="log", yscale="log" if log_y else "linear", xlabel="context length T",
@@ -290,7 +306,11 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
     present = set(res["metric"].tolist())
     refs = {label: (error_vs_context(res, metric=m), style)
             for m, (label, style) in REFERENCES.get(metric, {}).items() if m in present}
-    plot_error_vs_context(curves, out / "error_vs_context.png", metric, refs)
+    data_refs = {label: (error_vs_context(res, metric=m), style, grey)
+                 for m, (label, style, grey) in DATA_REFERENCES.get(metric, {}).items()
+                 if m in present}
+    plot_error_vs_context(curves, out / "error_vs_context.png", metric, refs,
+                          data_refs=data_refs)
     what = ("One-step prediction error of o_{T+1} (MSE in normalised units, docs/metrics.md) "
             "after a context of T steps" if metric == "mse" else
             f"Prediction quality ({METRICS.get(metric, metric)}) after a context of T steps")
@@ -301,9 +321,11 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
     md += baseline_note(model_names_of(files))
     md += findings_section(res, results, metric, [
         r for r in map(read_json, find_results(results)) if r.get("diagnostic") == "shuffle"])
-    for m, (label, _) in REFERENCES.get(metric, {}).items():
+    for m, (label, *_) in {**REFERENCES.get(metric, {}),
+                           **DATA_REFERENCES.get(metric, {})}.items():
         if m in present:
             md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]
+    md += recall_tag_section(res, metric)
     md += paper_tables(res, metric)
     md += k_step_figures(res, out, metric)
     if metric == "mse" and (res["metric"] == "bme").any():  # cart-pole: the simulator's BME

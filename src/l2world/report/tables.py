@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from l2world.data.revisits import OLD_LAG, TAGS
 from l2world.eval.aggregate import env_of, groups, select
+from l2world.eval.references import LAG, RECALL, error_by_tag
 from l2world.eval.stats import env_mean_ci
 
 SPLITS = ((True, "seen"), (False, "unseen"))
@@ -100,3 +102,30 @@ def paper_tables(res: dict, metric: str) -> list[str]:
                 md += [f"{name.capitalize()} environments:", "",
                        k_step_table(c, contexts, horizons, flag), ""]
     return md
+
+
+def recall_tag_section(res: dict, metric: str, t_min: int = 101) -> list[str]:
+    """The model's error per recall tag (new / recent / old, ``data.revisits``) beside the
+    recall learner's, per (model, set) with ``recall_lag`` rows; [] where none has them."""
+    if metric != "mse" or not (res["metric"] == LAG).any():
+        return []
+    rows = []
+    for model, _, dataset in [key for key, _ in groups(res, LAG)]:
+        mine, ref = (error_by_tag(res, m, model, dataset, t_min) for m in (metric, RECALL))
+        if mine is None or ref is None:
+            continue
+        cell = [f"{mine[t]['fraction']:.0%}, {mine[t]['mean']:.3g} ± {mine[t]['ci']:.2g}, "
+                f"{ref[t]['mean']:.3g}" for t in TAGS]
+        ratio = mine["old"]["mean"] / mine["new"]["mean"] if mine["new"]["mean"] else np.nan
+        rows.append(f"| {dataset} | {model} | " + " | ".join(cell) + f" | {ratio:.3g} |")
+    if not rows:
+        return []
+    return [f"## Error by recall tag (T >= {t_min})", "",
+          f"Each target o_(T+1) is tagged by the most recent earlier step with the same window "
+          f"and action: none (new), within {OLD_LAG} steps (recent), more than {OLD_LAG} steps "
+          "back (old); the recall learner predicts what followed that step (copy-last when "
+          "new). Mean ± 95% CI over environments; the fraction of targets in each tag; "
+          "old / new is the model's ratio of env means (a model that recalls sits far below "
+          "1, docs/metrics.md).", "",
+          "| set | model | " + " | ".join(f"{t}: share, model, recall learner" for t in TAGS)
+          + " | model old / new |", "|---|---|" + "---|" * (len(TAGS) + 1), *rows, ""]
