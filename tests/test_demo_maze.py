@@ -8,6 +8,7 @@ import pytest
 
 from l2world.cli import main
 from l2world.demo_maze import PLANS, DemoError, _scaled, demo_maze
+from l2world.eval.findings import VERDICTS
 
 
 def test_scale_multiplies_frames_and_steps_and_is_checked():
@@ -56,7 +57,14 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     assert [r["name"] for r in shown["runs"]] == ["many", "few", "short"]
     md = (out / "report" / "report.md").read_text()
     assert "## The paper's maze findings at this budget" in md
-    assert "the larger preset, `l2world demo maze --plan paper`" in md or "shown" in md
+    section = md.split("## The paper's maze findings at this budget")[1].split("\n\n")[2]
+    verdict = {r.split(" | ")[1]: r.split("**")[-2] for r in section.splitlines()[2:]}
+    assert len(verdict) == 10 and set(verdict.values()) <= set(VERDICTS), verdict
+    gain = next(v for k, v in verdict.items() if "ideal learner with memory 10" in k)
+    assert gain != "not measured"  # the top-down set's ideal learners beside the restarts
+    old = next(v for k, v in verdict.items() if "recallable-old" in k)
+    assert old == "not measured"  # 40 steps hold no match 100 steps back
+    assert "mse_ideal_all" in metrics and "recall_lag" in metrics
     assert "gain of the full context" in md  # the horizon control next to the findings
     assert "Baselines in this report: dreamer, nwm. The paper's expectation" in md
     html = (out / "report" / "report.html").read_text()
