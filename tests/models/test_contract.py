@@ -44,7 +44,7 @@ def _image(root):
 # (model, data) pairs; the baselines run on both kinds of data (docs/baselines.md), on shorter
 # windows in two segments (their loss carries the state from segment to segment)
 RECIPES = {"l2world-raw": (_raw,), "l2world-image": (_image,), "dreamer": (_raw, _image),
-           "nwm": (_raw, _image)}
+           "nwm": (_raw, _image), "transformer": (_raw,)}
 WINDOWS = {_raw: dict(seq_len=40, segment_len=20), _image: dict(segment_len=12)}
 CASES = [pytest.param(name, recipe, WINDOWS[recipe] if len(recipes) > 1 else {},
                       id=name if len(recipes) == 1 else f"{name}-{recipe.__name__[1:]}",

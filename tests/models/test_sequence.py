@@ -104,7 +104,7 @@ def test_layer_rejects_bad_arguments():
 def test_layer_gates_are_in_range():
     layer = GatedSlotAttention(8, 2, 4, gate_logit_normalizer=8.0)
     torch.nn.init.normal_(layer.f_proj.weight, std=10.0)
-    q, k, v, s, g = layer._inputs(torch.randn(3, 5, 8))
+    (q, k, v, s, g), _ = layer._inputs(torch.randn(3, 5, 8))
     assert (g <= 0).all() and (s >= 0).all() and (s <= 1).all()
     torch.testing.assert_close(s, 1 - g.exp())
     assert q.shape == k.shape == v.shape == (3, 5, 2, 4) and g.shape == (3, 5, 2, 4)

@@ -135,6 +135,7 @@ def _load_builtin() -> None:
     import l2world.models.world_model  # noqa: F401  (registers l2world-raw)
     import l2world.models.dreamer  # noqa: F401  (registers dreamer)
     import l2world.models.nwm  # noqa: F401  (registers nwm)
+    import l2world.models.transformer  # noqa: F401  (registers transformer)
 
 
 def model_names() -> list[str]:

@@ -241,7 +241,7 @@ class ImageWorldModel(WorldModel):
         return {self.spec.obs_key: pred, "action": x_true["action"]}
 
     def memory_features(self, state) -> dict[int, torch.Tensor]:
-        return gsa_memory_features(state)
+        return gsa_memory_features(state, self.seq.config.pattern)
 
     @torch.no_grad()
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:

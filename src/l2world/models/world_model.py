@@ -40,23 +40,40 @@ class WorldModelConfig:
     n_layers: int = 4  # L, sequence-model blocks
     n_heads: int = 4  # d, GSA heads
     n_slots: int = 64  # l_M, GSA memory slots per head
+    # the recall levers (models.sequence, docs/model.md); the defaults are the paper's L2World
+    mixers: str = ""  # per layer g (GSA) or a (causal softmax attention): "ga" is a hybrid
+    short_conv: int = 0  # causal depthwise conv kernel on every mixer's q, k, v (fla: 4)
+    gate_half_life_min: float = 0.0  # > 0: GSA slots start at half-lives spread from this ...
+    gate_half_life_max: float = 0.0  # ... to this many steps (log-uniform per head)
+    rope: bool = True  # RoPE in the attention layers
 
     def __post_init__(self):
         _positive(self, "d_model", "n_layers", "n_heads", "n_slots")
         if self.d_model % self.n_heads:
             raise ModelError(f"model.d_model={self.d_model} must be divisible by "
                              f"model.n_heads={self.n_heads}")
+        if (self.gate_half_life_min > 0) != (self.gate_half_life_max > 0):
+            raise ModelError("model.gate_half_life_min and model.gate_half_life_max are set "
+                             "together (both > 0) or not at all")
+        self.sequence_config()  # checks mixers and short_conv
 
     def sequence_config(self, chunk_size: int = 16) -> SequenceConfig:
+        half_lives = ((self.gate_half_life_min, self.gate_half_life_max)
+                      if self.gate_half_life_min > 0 else None)
         return SequenceConfig(d_model=self.d_model, n_layers=self.n_layers, n_heads=self.n_heads,
-                              n_slots=self.n_slots, chunk_size=chunk_size)
+                              n_slots=self.n_slots, chunk_size=chunk_size, mixers=self.mixers,
+                              short_conv=self.short_conv, gate_half_lives=half_lives,
+                              rope=self.rope)
 
 
-def gsa_memory_features(state) -> dict[int, torch.Tensor]:
+def gsa_memory_features(state, pattern: str) -> dict[int, torch.Tensor]:
     """The memory phi_t of every GSA layer of a ``SequenceModel`` state (per layer hk
-    [B, H, K, M], hv [B, H, M, V]), flattened: {l (1-based): [B, H*M*(K+V)]}."""
-    return {i + 1: torch.cat([hk.flatten(1), hv.flatten(1)], 1).float()
-            for i, (hk, hv) in enumerate(state)}
+    [B, H, K, M], hv [B, H, M, V], then the short convolution's inputs when on), flattened:
+    {l (1-based): [B, H*M*(K+V)]}. ``pattern``: the model's mixers per layer
+    (``SequenceConfig.pattern``); attention layers (a cache that grows with the context, no
+    fixed-size memory) are left out."""
+    return {i + 1: torch.cat([s[0].flatten(1), s[1].flatten(1)], 1).float()
+            for i, (s, kind) in enumerate(zip(state, pattern)) if kind == "g"}
 
 
 class LatentDecoder(nn.Module):
@@ -168,7 +185,7 @@ class RawWorldModel(WorldModel):
         return x
 
     def memory_features(self, state) -> dict[int, torch.Tensor]:
-        return gsa_memory_features(state)
+        return gsa_memory_features(state, self.seq.config.pattern)
 
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
         """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode; with

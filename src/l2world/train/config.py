@@ -206,4 +206,4 @@ PRESETS: dict[str, dict] = {name: {**p, **BASELINE_SIZES.get(name, {})}
                             for name, p in {**CARTPOLE_PRESETS, **MAZE_PRESETS}.items()}
 # The paper-scale preset each model trains with when no --preset is given.
 DEFAULT_PRESET = {"l2world-raw": "cartpole", "l2world-image": "maze-paper",
-                  "dreamer": "cartpole", "nwm": "cartpole"}
+                  "dreamer": "cartpole", "nwm": "cartpole", "transformer": "cartpole"}

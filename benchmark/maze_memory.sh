@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The maze-memory study (issue 18, docs/results.md "Maze memory: the ladder"): the demo's CPU
+# rung (256 unseen-able 15x15 mazes, a 5x5 top-down window as raw cells, 1000-step
+# trajectories) and one model per rung of the ladder, each trained with the demo's preset and
+# budget and evaluated on unseen mazes with the horizon control (restart 1, 10, 100 steps back).
+# Usage: OUT=/work/exp bash benchmark/maze_memory.sh [RUNG ...] (default: every rung below).
+# CORE=1 pins everything to that core (this 2-core machine: one run per core).
+set -euo pipefail
+OUT=${OUT:-/work/exp}
+L2=${L2:-l2world}
+STEPS=${STEPS:-400}
+PIN=${CORE:+taskset -c $CORE}
+export OMP_NUM_THREADS=1
+SET=custom-e256-n15-l1000-f256000
+cd "$OUT"
+[ -f data/many/manifest.json ] || $PIN $L2 generate maze --envs 256 --traj-len 1000 \
+    --frames 256000 --maze-size 15 --view topdown-raw --window 5 --out data/many --workers 1
+[ -f data/unseen/manifest.json ] || $PIN $L2 generate maze --eval-unseen-of $SET \
+    --view topdown-raw --window 5 --out data/unseen --workers 1
+
+declare -A RUNGS=(
+  [base]=""                                                      # today's L2World (GSA)
+  [conv]="short_conv=4"                                          # + fla's short convolution
+  [gates]="short_conv=4 gate_half_life_min=10 gate_half_life_max=1000"  # + half-lives 10-1000
+  [hybrid]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000"  # attention + GSA
+  [transformer]="short_conv=4"                                   # --model transformer
+)
+order=(${@:-hybrid transformer conv gates base})
+for rung in "${order[@]}"; do
+  model=l2world-raw; [ "$rung" = transformer ] && model=transformer
+  run=runs/ladder-$rung-s$STEPS
+  $PIN $L2 train --dataset data/many --model $model --preset maze-raw-cpu --out $run \
+    --no-progress --set max_steps=$STEPS ckpt_every=100 keep_every=100 threads=1 ${RUNGS[$rung]}
+  $PIN $L2 evaluate --run $run --dataset data/unseen --out results --restart 1 10 100 \
+    --threads 1 --batch-size 16 --no-progress
+done
