@@ -162,7 +162,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--preset", nargs="+", default=None,
                    help=f"stacked presets, later win: {', '.join(PRESETS)} (default: the "
                    "model's paper scale, cartpole or maze-paper)")
-    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+    t.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override config fields: section.key or a bare key (sections data, "
                    "model, optim, runtime; see train/config.py)")
     t.add_argument("--max-steps", type=int, help="optimizer steps budget")
@@ -239,7 +239,7 @@ def parser() -> argparse.ArgumentParser:
                    "predictive coding, memory map of the 4-envs and 8k models)")
     d.add_argument("--with-baselines", action="store_true",
                    help="maze: also train and evaluate the dreamer and nwm baselines")
-    d.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    d.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--workers", type=int, default=2,
                    help="processes: data generation, and maze: models trained side by side")

@@ -38,7 +38,7 @@ def add_bench_args(parser) -> None:
         help="model: skip L2World vs the dreamer / nwm baselines at the CPU presets")
     add("--dataset", metavar="DIR", help="stage2: the dataset to train on (e.g. a latent store)")
     add("--model", help="stage2: registered world model (default from the dataset)")
-    add("--set", nargs="*", default=[], metavar="KEY=VALUE", help="stage2: config overrides")
+    add("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE", help="stage2: config overrides")
 
 
 SIZE_FLAGS = {"d_model": "d_model", "heads": "n_heads", "slots": "n_slots",

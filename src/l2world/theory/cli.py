@@ -42,7 +42,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     b.add_argument("--sweep", default="all", metavar="NAME[,NAME]",
                    help=f"{', '.join(SWEEPS)} or all")
     b.add_argument("--seed", type=int, help="seed of the families and contexts")
-    b.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+    b.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override BoundsConfig fields")
     b.add_argument("--no-progress", action="store_true", help="no per-family lines")
     b.set_defaults(func=_bounds)

@@ -32,7 +32,7 @@ def add_mode_parser(theory_subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output: runs/, results/*.csv.gz, mode.json, mode.png, report.md")
     p.add_argument("--preset", default="cpu", help=f"one of {', '.join(PRESETS)}")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+    p.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override ModeConfig fields, e.g. steps=2000 env_counts=[4,64,1024]")
     p.add_argument("--seeds", type=int, metavar="N",
                    help="train N seeds per |E| (model init and batch order; the family and "

@@ -317,7 +317,7 @@ def add_parser(subparsers) -> None:
                    help="new-domain evaluation sets (unseen, and seen if wanted)")
     t.add_argument("--out", required=True, metavar="DIR", help="study directory (resumes)")
     t.add_argument("--preset", nargs="+", default=["cpu"], help=f"{', '.join(PRESETS)}")
-    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+    t.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override TransferConfig fields (tuples as JSON lists)")
     t.add_argument("--no-progress", action="store_true", help="no progress bars")
     t.set_defaults(func=_cli)

@@ -25,7 +25,7 @@ def add_parser(subparsers) -> None:
                    help="run directory (resumes if it exists)")
     t.add_argument("--preset", nargs="+", default=["cpu32"],
                    help=f"stacked presets, later win: {', '.join(PRESETS)}")
-    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+    t.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override VAETrainConfig fields")
     t.add_argument("--max-steps", type=int, help="optimizer steps budget")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
