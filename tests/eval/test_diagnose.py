@@ -23,7 +23,7 @@ from l2world.eval.diagnose.memory import (MemoryConfig, default_layers, diagnose
 from l2world.eval.diagnose.predictive import (PredictiveConfig, correlation, diagnose_predictive,
                                               naive_replaced, replaced_errors)
 from l2world.eval.diagnose.shuffle import (ShuffleConfig, context_permutation, diagnose_shuffle,
-                                           shuffle_context)
+                                           shuffle_context, window_ends, windows)
 from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
 from l2world.models.base import ModelError, WorldModel, copy_state
@@ -69,6 +69,33 @@ def test_shuffle_context_moves_observations_and_keeps_actions_in_place():
     assert torch.equal(xs["obs"][0, 0], x["obs"][0, 1]) and torch.equal(xs["obs"][1, 2],
                                                                         x["obs"][1, 1])
     assert torch.equal(xs["obs"][:, 3:], x["obs"][:, 3:5])
+
+
+def test_shuffle_windows_cut_the_context_and_target_of_every_scored_position():
+    ends = window_ends(10, 200, 8)
+    assert ends[0] == 9 and ends[-1] == 198 and len(ends) == 8  # the prefix ... the last target
+    assert window_ends(10, 12, 8).tolist() == [9, 10]  # no repeats
+    x = {"obs": torch.arange(2 * 30 * 3.).view(2, 30, 3), "action": torch.arange(60).view(2, 30)}
+    xw = windows(x, 4, np.array([3, 20]))
+    assert xw["obs"].shape == (4, 5, 3) and xw["action"].shape == (4, 5)
+    assert torch.equal(xw["obs"][3], x["obs"][1, 17:22])  # trajectory 1, end 20: steps 17..21
+    assert torch.equal(xw["action"][0], x["action"][0, :5])
+
+
+def test_shuffle_scores_many_windows_and_the_first_is_the_prefix(setup, tmp_path):
+    cfg = ShuffleConfig(fractions=(0.5,), contexts=(10,), batch_size=8)
+    r = _read(diagnose_shuffle(setup["run"], setup["seen"], tmp_path, cfg))
+    (row,) = r["rows"]
+    n = row["intact"]["seen"]["n"]  # a window whose target ends an episode has no score
+    assert len(row["positions"]) == 8 and 7 * r["n_trajectories"] < n <= 8 * r["n_trajectories"]
+    one = ShuffleConfig(fractions=(0.5,), contexts=(10,), batch_size=8, positions=1)
+    r1 = _read(diagnose_shuffle(setup["run"], setup["seen"], tmp_path / "one", one))
+    res = read_results([evaluate(setup["run"], setup["seen"], tmp_path / "ev", progress=False,
+                                 contexts=(10,), horizons=(1,))])
+    at_10 = (res["metric"] == "mse") & (res["t"] == 10)  # the stream's prediction of o_11
+    _, means = np.unique(res["env_id"][at_10], return_inverse=True)
+    stream = np.bincount(means, res["value"][at_10]) / np.bincount(means)
+    assert r1["rows"][0]["intact"]["seen"]["mean"] == pytest.approx(stream.mean(), rel=1e-5)
 
 
 def test_shuffle_nothing_loses_exactly_nothing_and_half_loses_something(setup, tmp_path):

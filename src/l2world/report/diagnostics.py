@@ -24,9 +24,10 @@ TITLES = {"shuffle": "context shuffling", "horizon": "how far back the model rea
           "predictive-coding": "predictive coding", "memory-map": "memory map",
           "bme": "best-matching error (cart-pole)"}
 ABOUT = {
-    "shuffle": "A fraction f of the observations o_1..o_(T-1) of the context rotated among "
-               "themselves, actions in place; the loss of the one-step prediction of o_(T+1) "
-               "against the intact context (positive = worse). Paper: the EL model loses more "
+    "shuffle": "A fraction f of the first T-1 observations of a T-step context rotated "
+               "among themselves, actions in place; the loss of the one-step prediction that "
+               "follows against the intact context (positive = worse), at several windows per "
+               "trajectory (the first one the prefix o_1..o_T). Paper: the EL model loses more "
                "than the ER model.",
     "horizon": "The model restarted w steps before each scored position t (context "
                "o_(t-w+1..t) only) against the full context o_1..o_t, at the same positions: "

@@ -53,6 +53,8 @@ def add_parser(subparsers, func) -> argparse.ArgumentParser:
                    help="fraction of the context's observations moved (default 0.2 0.5)")
     s.add_argument("--contexts", nargs="+", type=int, default=[10, 100, 1000], metavar="T")
     s.add_argument("--max-trajectories", type=int, default=0, help="0: all")
+    s.add_argument("--positions", type=int, default=8, metavar="P",
+                   help="scored windows per trajectory and T (default 8; 1: the prefix only)")
     s = sp["checkpoints"]
     s.add_argument("--steps", nargs="+", type=int, default=[], metavar="STEP",
                    help="checkpoint steps (default: every snapshot of keep_every + the final)")
@@ -112,7 +114,7 @@ def run_from_args(a: argparse.Namespace) -> list[Path]:
         return checkpoints.diagnose_checkpoints(a.run, a.dataset, a.out, cfg, command=cmd, **kw)
     if a.what == "shuffle":
         cfg = shuffle.ShuffleConfig(tuple(a.fractions), tuple(a.contexts), a.metric,
-                                    _batch(a, 64), a.max_trajectories, a.seed)
+                                    _batch(a, 64), a.max_trajectories, a.seed, a.positions)
         fn = shuffle.diagnose_shuffle
     elif a.what == "memory-map":
         cfg = memory.MemoryConfig(tuple(a.layers), a.envs, a.per_env, a.include_seen,

@@ -2,15 +2,20 @@
 than ER"): permute a fraction of the observations inside the context, actions kept in place,
 and measure how much the one-step prediction of o_{T+1} loses against the intact context.
 
-For context length T and fraction f, m = round(f (T - 1)) of the positions 1..T-1 of each
-trajectory are drawn and their observations rotated among them (each drawn position gets the
-observation of another drawn one, so all m move; m < 2 moves nothing). o_T, the input of the
-prediction, stays in place: shuffling it would measure a corrupted input, not the use of the
-context. paper: "randomly shuffle 20% or 50% of the observations within contexts"; here: also
-which ones are excluded (o_T) and how they are permuted (a rotation), which the paper leaves open.
+For context length T, each trajectory is scored at ``positions`` targets o_{p+1}, p spread
+evenly over [T - 1, L - 2] (p = T - 1: the prefix o_1..o_T), each predicted from a fresh state
+fed the T steps o_{p-T+1..p}, once intact and once shuffled: for fraction f, m = round(f (T - 1))
+of the window's first T - 1 observations are drawn and rotated among them (each drawn position
+gets the observation of another drawn one, so all m move; m < 2 moves nothing). o_p, the input
+of the prediction, stays in place: shuffling it would measure a corrupted input, not the use of
+the context. paper: "randomly shuffle 20% or 50% of the observations within contexts"; here:
+also which ones are excluded (o_p) and how they are permuted (a rotation), which the paper leaves
+open; and many windows per trajectory, not one, so that the interval can resolve the EL-vs-ER
+contrast (one position of 16 trajectories could not: docs/results.md).
 
-The loss per trajectory is intact - shuffled for PSNR (changed - intact for MSE; positive =
-worse); per env averaged first, then the mean and 95 % CI over envs, seen and unseen apart.
+The loss per window is intact - shuffled for PSNR (changed - intact for MSE; positive = worse);
+per env averaged first (its trajectories and positions), then the mean and 95 % CI over envs,
+seen and unseen apart. Cost: (1 + len(fractions)) x T steps per window.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import torch
 
 from l2world.eval.diagnose.common import (DiagnoseError, env_summary, header, loss, open_eval,
                                           pick_metric, result_path, write_result)
-from l2world.eval.rollout import at, stream_rollouts
+from l2world.eval.rollout import at
 from l2world.models.base import WorldModel
 
 
@@ -34,6 +39,7 @@ class ShuffleConfig:
     batch_size: int = 64  # trajectories per batch
     max_trajectories: int = 0  # 0: all of the set
     seed: int = 0  # eval seed: the permutations, and part of the results key
+    positions: int = 8  # scored windows per trajectory and T (1: the prefix only)
 
     def __post_init__(self):
         object.__setattr__(self, "fractions", tuple(sorted(set(map(float, self.fractions)))))
@@ -42,8 +48,9 @@ class ShuffleConfig:
             raise DiagnoseError(f"shuffle fractions must be in [0, 1], got {self.fractions}")
         if not self.contexts or self.contexts[0] < 1:
             raise DiagnoseError(f"shuffle contexts must be >= 1, got {self.contexts}")
-        if self.batch_size < 1 or self.max_trajectories < 0:
-            raise DiagnoseError("shuffle batch_size must be >= 1 and max_trajectories >= 0")
+        if self.batch_size < 1 or self.max_trajectories < 0 or self.positions < 1:
+            raise DiagnoseError("shuffle batch_size and positions must be >= 1 and "
+                                "max_trajectories >= 0")
 
 
 def context_permutation(n: int, T: int, fraction: float, rng: np.random.Generator) -> np.ndarray:
@@ -82,6 +89,19 @@ def shuffled_errors(model: WorldModel, x: dict, obs_keys, T: int, perm: np.ndarr
             for k, v in model.errors(pred, at(x, T - 1), at(x, T)).items()}
 
 
+def window_ends(T: int, L: int, positions: int) -> np.ndarray:
+    """0-based positions p of the scored windows o_{p-T+1..p}: ``positions`` of them spread
+    evenly over [T - 1, L - 2] (fewer where they would repeat)."""
+    return np.unique(np.linspace(T - 1, L - 2, positions).round().astype(np.int64))
+
+
+def windows(x: dict, T: int, ends: np.ndarray) -> dict:
+    """x {key: [B, L, ...]} -> {key: [B * P, T + 1, ...]}: the steps p-T+1..p+1 of each end p
+    (the context and its target), trajectory-major."""
+    steps = torch.from_numpy(ends[:, None] - T + 1 + np.arange(T + 1))  # [P, T + 1]
+    return {k: v[:, steps].flatten(0, 1) for k, v in x.items()}
+
+
 def diagnose_shuffle(run, dataset, out, cfg: ShuffleConfig = ShuffleConfig(), checkpoint=None,
                      device: str = "cpu", threads: int = 0, command: str | None = None):
     o = open_eval(run, dataset, checkpoint, device, threads, cfg.seed)
@@ -96,28 +116,32 @@ def diagnose_shuffle(run, dataset, out, cfg: ShuffleConfig = ShuffleConfig(), ch
     intact = {T: [] for T in contexts}
     shuffled = {(f, T): [] for f in cfg.fractions for T in contexts}
     metric = None
+    ends = {T: window_ends(T, L, cfg.positions) for T in contexts}
     for a in range(0, n, cfg.batch_size):
         idx = np.arange(a, min(a + cfg.batch_size, n))
-        x = o.batch(idx, contexts[-1] + 1)
-        stream, _ = stream_rollouts(o.model, x)
-        metric = pick_metric(stream, cfg.metric)
-        for T in contexts:
-            intact[T].append(stream[metric][:, T - 1])
+        x = o.batch(idx)
         keys = o.observation_keys(x)
-        for f in cfg.fractions:
-            for T in contexts:
-                perm = context_permutation(len(idx), T, f, rng)
-                shuffled[f, T].append(shuffled_errors(o.model, x, keys, T, perm)[metric])
+        for T in contexts:
+            xw = windows(x, T, ends[T])
+            same = np.tile(np.arange(T), (len(idx) * len(ends[T]), 1))
+            errors = shuffled_errors(o.model, xw, keys, T, same)
+            metric = pick_metric(errors, cfg.metric)
+            intact[T].append(errors[metric])
+            for f in cfg.fractions:
+                perm = context_permutation(len(same), T, f, rng)
+                shuffled[f, T].append(shuffled_errors(o.model, xw, keys, T, perm)[metric])
     seen = np.isin(envs, list(o.train_ids))
     rows = []
     for f in cfg.fractions:
         for T in contexts:
             a, b = np.concatenate(intact[T]), np.concatenate(shuffled[f, T])
+            env, flag = (np.repeat(v, len(ends[T])) for v in (envs, seen))
             m = int(round(f * (T - 1)))
             rows.append({"fraction": f, "T": T, "moved": m if m >= 2 else 0,
-                         "loss": env_summary(envs, seen, loss(metric, a, b)),
-                         "intact": env_summary(envs, seen, a),
-                         "shuffled": env_summary(envs, seen, b)})
+                         "positions": ends[T].tolist(),
+                         "loss": env_summary(env, flag, loss(metric, a, b)),
+                         "intact": env_summary(env, flag, a),
+                         "shuffled": env_summary(env, flag, b)})
     payload = {**header("shuffle", o, cfg.seed, asdict(cfg), command), "metric": metric,
                "n_trajectories": int(n), "rows": rows}
     path = result_path(out, "shuffle", o.name, payload["dataset"], o.step, cfg.seed)
