@@ -152,6 +152,9 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--window", type=int, default=None, metavar="CELLS",
                    help="maze, top-down views: cells per side of the window (default 8); a "
                    "smaller window in a larger maze leaves more of the map to memory")
+    g.add_argument("--behaviour", default=None, metavar="NAME",
+                   help="maze, top-down views: tour (the paper's oracle touring the objects, "
+                   "default) or goto (Memory Maze's walks to random points: loops and returns)")
     g.set_defaults(func=_generate)
 
     t = sub.add_parser("train", help="train a world model on a dataset")

@@ -204,6 +204,9 @@ def maze_name_from_args(args) -> str:
 def generate_maze_from_args(args) -> Path:
     """`l2world generate maze`: args has dataset, out, scale, seed, workers, resolution,
     no_progress, the custom-set flags and optionally texture_filter and part ("I/N")."""
+    if getattr(args, "behaviour", None) not in (None, "tour"):
+        raise DatasetError(f"--behaviour {args.behaviour!r}: first-person sets follow the tour "
+                           "oracle only (goto: --view topdown or topdown-raw)")
     return generate_maze(maze_name_from_args(args), args.out, scale=args.scale, seed=args.seed,
                          workers=args.workers, resolution=args.resolution,
                          progress=not args.no_progress,

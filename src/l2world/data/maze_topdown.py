@@ -3,13 +3,18 @@
 The CPU rung of the maze experiments (`envs.maze.topdown`): the same set names, the same
 environments (tasks) and the same seen/unseen checks as the first-person sets of `data.maze`;
 only the view, the dynamics (grid cells, 4 headings, 3 actions) and the oracle differ.
-Behaviour: per trajectory a noise level eps ~ U[0.05, 0.95]; each step the noise-free grid
-oracle's action toward the current object of a random tour is replaced by a uniform action with
-probability eps; a finished tour is followed at once by a fresh one from where the agent stands.
+Behaviour (``behaviour=``, BEHAVIOURS): per trajectory a noise level eps ~ U[0.05, 0.95]; each
+step the noise-free grid oracle's action toward the current goal is replaced by a uniform
+action with probability eps. ``tour`` (the paper's oracle, the default): the goals are the
+maze's objects in a random order; a finished tour is followed at once by a fresh one from where
+the agent stands. ``goto`` (Memory Maze's go-to-random-point policy): each goal is a uniformly
+random free cell other than the agent's own, so routes cross, loop and return.
 Trajectory `i` belongs to env `i % n_envs` and draws all its randomness from its own generator,
 so shards and workers never change the bytes. Arrays per trajectory: frames [T, R, R, 3] uint8,
-action [T] uint8, reward [T] float32 (1 when the step reaches the current object), pose [T, 3]
-int16 (row, col, heading) of the frame, target [T] int16, collided [T] bool.
+action [T] uint8, reward [T] float32 (1 when the step reaches the current goal), pose [T, 3]
+int16 (row, col, heading) of the frame, target [T] int16 (the goal's object index, -1 for a
+goal that holds none), collided [T] bool. The manifest's ``revisits`` holds
+``data.revisits.revisit_stats`` of the set (docs/maze-datasets.md).
 """
 
 from __future__ import annotations
@@ -20,11 +25,12 @@ import numpy as np
 
 from l2world import __version__
 from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
-                                 write_json_atomic)
+                                 open_npy, write_json_atomic)
 from l2world.data.maze import (NOISE_RANGE, SHARD_FRAMES, describe, maze_name_from_args,
                                trajectory_rng, write_tasks)
 from l2world.data.maze_sets import get_spec, make_task
 from l2world.data.pool import write_shards
+from l2world.data.revisits import OLD_LAG, revisit_stats
 from l2world.data.spec import DataSpec, maze_spec
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, free_cells
 from l2world.envs.maze.textures import make_textures
@@ -36,25 +42,42 @@ WINDOW = 8  # cells per side of the view (the default; `window=` / `--window`)
 WINDOWS = range(3, 17)
 RAW_MEAN, RAW_SCALE = 0.5, 0.3  # topdown-raw: obs = colour / 255 of each cell, normalised thus
 TEXTURE_SIZE = 64  # the 3D renderer's texture size; cell_px must divide it
+BEHAVIOUR = "tour"  # the default behaviour (module docstring)
+REVISIT_T_MIN = 100  # position of the first target scored "late" (t >= 101, as the report)
 
 
-def _tour(task: MazeTask, rng: np.random.Generator) -> list[tuple[int, int]]:
+def _tour(task: MazeTask, rng: np.random.Generator, cell) -> list[tuple[int, int]]:
     cells = [tuple(o[:2]) for o in task.objects] or free_cells(task.grid_array())[:1]
     return [cells[k] for k in rng.permutation(len(cells))]
 
 
-class _Agent:
-    """The grid oracle of one trajectory: a random tour of the maze's objects, with noise."""
+def _goto(task: MazeTask, rng: np.random.Generator, cell) -> list[tuple[int, int]]:
+    cells = [c for c in free_cells(task.grid_array()) if c != cell]
+    return [cells[int(rng.integers(len(cells)))]]
 
-    def __init__(self, task: MazeTask, rng: np.random.Generator):
+
+BEHAVIOURS = {"tour": _tour, "goto": _goto}  # name -> (task, rng, agent's cell) -> next goals
+
+
+def _check_behaviour(behaviour: str) -> None:
+    if behaviour not in BEHAVIOURS:
+        raise DatasetError(f"--behaviour {behaviour!r}: valid behaviours are "
+                           f"{', '.join(BEHAVIOURS)}")
+
+
+class _Agent:
+    """The grid oracle of one trajectory: toward a queue of goals (``behaviour``), with noise."""
+
+    def __init__(self, task: MazeTask, rng: np.random.Generator, behaviour: str = BEHAVIOUR):
         self.task, self.rng, self.grid = task, rng, task.grid_array()
+        self.plan = BEHAVIOURS[behaviour]
         self.noise = float(rng.uniform(*NOISE_RANGE))
         self.fields: dict[tuple[int, int], np.ndarray] = {}
         objects = {tuple(o[:2]) for o in task.objects}
         starts = [c for c in free_cells(self.grid) if c not in objects]
         r, c = starts[int(rng.integers(len(starts)))]
         self.pose = np.array([r, c, int(rng.integers(4))], dtype=np.int64)
-        self.tour = _tour(task, rng)
+        self.tour = self.plan(task, rng, (r, c))
 
     @property
     def target(self) -> tuple[int, int]:
@@ -70,12 +93,13 @@ class _Agent:
         return a
 
     def arrived(self) -> bool:
-        """Pop the reached object off the tour (a fresh tour when it was the last)."""
-        if tuple(int(v) for v in self.pose[:2]) != self.target:
+        """Pop the reached goal off the queue (fresh goals when it was the last)."""
+        cell = tuple(int(v) for v in self.pose[:2])
+        if cell != self.target:
             return False
         self.tour.pop(0)
         if not self.tour:
-            self.tour = _tour(self.task, self.rng)
+            self.tour = self.plan(self.task, self.rng, cell)
         return True
 
 
@@ -84,9 +108,10 @@ def target_index(task: MazeTask, cell: tuple[int, int]) -> int:
 
 
 def rollout(task: MazeTask, rng: np.random.Generator, traj_len: int, cell_px: int,
-            textures: np.ndarray, window: int = WINDOW) -> dict[str, np.ndarray]:
+            textures: np.ndarray, window: int = WINDOW,
+            behaviour: str = BEHAVIOUR) -> dict[str, np.ndarray]:
     """One trajectory of the noisy grid oracle in ``task`` (arrays in the module docstring)."""
-    agent = _Agent(task, rng)
+    agent = _Agent(task, rng, behaviour)
     view = TopDownView(task, textures, window, cell_px)
     poses = np.empty((traj_len, 3), np.int64)
     out = {"action": np.empty(traj_len, np.uint8), "reward": np.zeros(traj_len, np.float32),
@@ -106,14 +131,15 @@ def rollout(task: MazeTask, rng: np.random.Generator, traj_len: int, cell_px: in
 
 
 def generate_shard(name: str, seed: int, scale: float, resolution: int, view: str,
-                   window: int, start: int, stop: int) -> dict[str, np.ndarray]:
+                   window: int, behaviour: str, start: int, stop: int
+                   ) -> dict[str, np.ndarray]:
     spec = get_spec(name)
     _, traj_len = spec.sizes(scale)
     textures = make_textures(n=MazeSamplerConfig().n_textures, size=TEXTURE_SIZE)
     env_index = np.arange(start, stop) % spec.n_envs
     trajs = [rollout(make_task(seed, spec.env_source, int(e), spec.maze_size),
                      trajectory_rng(spec, seed, i), traj_len, resolution // window, textures,
-                     window)
+                     window, behaviour)
              for i, e in zip(range(start, stop), env_index)]
     data = {k: np.stack([t[k] for t in trajs]) for k in trajs[0]}
     if view == "topdown-raw":  # one pixel per cell: the window's cell colours as a vector
@@ -128,13 +154,14 @@ def generate_shard(name: str, seed: int, scale: float, resolution: int, view: st
 def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                      workers: int = 1, resolution: int | None = None, progress: bool = True,
                      shard_frames: int = SHARD_FRAMES, view: str = "topdown",
-                     window: int = WINDOW) -> Path:
+                     window: int = WINDOW, behaviour: str = BEHAVIOUR) -> Path:
     """Generate the named maze set in the top-down view into `out` (resumable, same bytes for
     any `workers` or shard size). `resolution` = window x cell_px, 32 by default.
     ``view="topdown-raw"``: no frames; `obs` [T, window^2 x 3] float32 (192 for the default
     8 x 8), the colour of each cell in [0, 1] (a raw-vector set for `l2world-raw`: no VAE
     between the model and the map). `window`: cells per side of the view; a smaller window in
-    a larger maze leaves more of the map to memory."""
+    a larger maze leaves more of the map to memory. `behaviour`: BEHAVIOURS (module docstring)."""
+    _check_behaviour(behaviour)
     if view not in VIEWS:
         raise DatasetError(f"view {view!r}: valid top-down views are {', '.join(VIEWS)}")
     if window not in WINDOWS:
@@ -151,7 +178,8 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
         raise DatasetError(f"--resolution {resolution}: the top-down view needs {window} x "
                            f"cell_px with cell_px dividing {TEXTURE_SIZE} (1, 2, 4, 8, ...)")
     root = Path(out)
-    info = {**describe(spec, seed, scale, resolution), "view": view, "window": window}
+    info = {**describe(spec, seed, scale, resolution), "view": view, "window": window,
+            "behaviour": behaviour}
     n_traj, traj_len = info["n_trajectories"], info["traj_len"]
     shard_traj = max(1, shard_frames // traj_len)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
@@ -159,13 +187,14 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
                "shard_traj": shard_traj, "env_set": spec.env_source, "maze_size": spec.maze_size}
     if window != WINDOW:  # absent = 8: sets from before the option resume
         request["window"] = window
+    if behaviour != BEHAVIOUR:  # absent = tour: sets from before the option resume
+        request["behaviour"] = behaviour
     if begin_dataset(root, request):
         return root
     overlap = write_tasks(root, spec, seed)
     shards, seconds = write_shards(root, generate_shard,
-                                   (name, seed, scale, resolution, view, window),
-                                   n_traj,
-                                   shard_traj, traj_len, workers, progress,
+                                   (name, seed, scale, resolution, view, window, behaviour),
+                                   n_traj, shard_traj, traj_len, workers, progress,
                                    desc=f"generate {name} (top-down)", unit="frame")
     write_json_atomic(root / "manifest.json", {
         "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
@@ -173,8 +202,26 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
         "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
         "spec": _spec(view, resolution, window).to_dict(), "shards": shards,
         "generation_seconds": round(seconds, 3), "workers": workers,
+        "revisits": set_revisits(root, shards, "obs" if view == "topdown-raw" else "frames"),
     })
     return root
+
+
+def set_revisits(root: Path, shards: list[dict], key: str) -> dict:
+    """The manifest's ``revisits``: ``revisit_stats`` over every trajectory of the set read from
+    its shards (observations ``key``), for all targets and for targets t >= 101 (positions
+    p >= REVISIT_T_MIN, as the report's late targets)."""
+    n = sum(e["n_trajectories"] for e in shards)
+    out: dict = {"old_lag": OLD_LAG}
+    for label, t_min in (("all", 0), (f"t_ge_{REVISIT_T_MIN + 1}", REVISIT_T_MIN)):
+        acc: dict[str, float] = {}
+        for e in shards:  # every trajectory has as many targets: weigh shards by trajectories
+            obs, action = (open_npy(root / e["name"] / f"{k}.npy", e["files"][k])
+                           for k in (key, "action"))
+            for tag, f in revisit_stats(obs, action, t_min).items():
+                acc[tag] = acc.get(tag, 0.0) + f * e["n_trajectories"] / n
+        out[label] = {tag: round(f, 6) for tag, f in acc.items()}
+    return out
 
 
 def _spec(view: str, resolution: int, window: int = WINDOW) -> DataSpec:
@@ -191,4 +238,5 @@ def generate_topdown_from_args(args) -> Path:
     return generate_topdown(maze_name_from_args(args), args.out, scale=args.scale,
                             seed=args.seed, workers=args.workers, resolution=args.resolution,
                             progress=not args.no_progress, view=args.view,
-                            window=getattr(args, "window", None) or WINDOW)
+                            window=getattr(args, "window", None) or WINDOW,
+                            behaviour=getattr(args, "behaviour", None) or BEHAVIOUR)
