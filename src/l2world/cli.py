@@ -9,7 +9,38 @@ import sys
 from l2world import __version__
 
 
+# generate flags that belong to some families only: {flag: families that take it}
+_FAMILY_FLAGS = {"view": ("maze",), "window": ("maze",), "part": ("maze",),
+                 "texture_filter": ("maze",), "maze_size": ("maze",),
+                 "eval_homogeneous_of": ("maze",), "eval_seen_of": ("maze", "miniworld"),
+                 "eval_unseen_of": ("maze", "miniworld"), "envs": ("maze", "miniworld"),
+                 "traj_len": ("maze", "miniworld"), "frames": ("maze", "miniworld"),
+                 "resolution": ("maze", "miniworld")}
+
+
+def _refuse_foreign_flags(a) -> None:
+    """A flag given for a family that does not use it is an error, not silently ignored."""
+    from l2world.data.format import DatasetError
+    for key, families in _FAMILY_FLAGS.items():
+        if getattr(a, key, None) is not None and a.kind not in families:
+            raise DatasetError(f"generate {a.kind}: --{key.replace('_', '-')} does not apply "
+                               f"(only to {' and '.join(families)})")
+    if a.kind == "maze" and a.window is not None and not (a.view or "").startswith("topdown"):
+        raise DatasetError("generate maze: --window applies to the top-down views only "
+                           "(--view topdown or topdown-raw)")
+
+
 def _generate(a):
+    from l2world import locks
+    _refuse_foreign_flags(a)
+    a.view = a.view or "first-person"
+    a.texture_filter = a.texture_filter or "mip"
+    with locks.new_dir_removed_on_error(a.out):  # a second generate into DIR is refused
+        locks.acquire(a.out, "dataset")
+        _generate_family(a)
+
+
+def _generate_family(a):
     if a.kind == "miniworld":
         from l2world.data.miniworld import generate_miniworld_from_args
         print(f"dataset ready: {generate_miniworld_from_args(a)}")
@@ -29,6 +60,15 @@ def _generate(a):
     path = generate_cartpole(a.dataset, a.out, a.scale, a.seed, a.workers,
                              progress=not a.no_progress)
     print(f"dataset ready: {path}")
+
+
+class _ModelNames(str):
+    """A help text naming the registered models, filled in only when help is shown (listing
+    them imports the models, which ``l2world --help`` should not pay for)."""
+
+    def __mod__(self, params):
+        from l2world.models.base import model_names
+        return str.__mod__(self.format(names=", ".join(model_names())), params)
 
 
 def _presets(items) -> list[str]:
@@ -140,12 +180,12 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--eval-homogeneous-of", metavar="NAME",
                    help="maze, custom sets: 4 new mazes alike in all but topology, 3 "
                    "trajectories each (the memory map's set)")
-    g.add_argument("--texture-filter", choices=["mip", "nearest"], default="mip",
+    g.add_argument("--texture-filter", choices=["mip", "nearest"], default=None,
                    help="maze: texture lookup, mip (filtered, default) or nearest (unfiltered)")
     g.add_argument("--part", metavar="I/N", help="maze: write only part I of N (1-based), "
                    "joined by `l2world join`")
     g.add_argument("--view", choices=["first-person", "topdown", "topdown-raw"],
-                   default="first-person",
+                   default=None,
                    help="maze: the paper's 3D frames, or the egocentric top-down window with "
                    "3 discrete actions as frames or as a raw vector of cell colours (the CPU "
                    "rungs, docs/results.md)")
@@ -160,8 +200,9 @@ def parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a world model on a dataset")
     t.add_argument("--dataset", required=True, metavar="DIR")
     t.add_argument("--out", required=True, metavar="RUN", help="run directory (resumes if it exists)")
-    t.add_argument("--model", help="registered world model (default: chosen from the "
-                   "dataset's observation kind: raw -> l2world-raw, latent -> l2world-image)")
+    t.add_argument("--model", help=_ModelNames("registered world model: {names} (default: "
+                   "chosen from the dataset's observation kind: raw -> l2world-raw, latent -> "
+                   "l2world-image)"))
     t.add_argument("--preset", nargs="+", default=None,
                    help=f"stacked presets, later win: {', '.join(PRESETS)} (default: the "
                    "model's paper scale, cartpole or maze-paper)")

@@ -140,11 +140,21 @@ def build_model(cfg: RunConfig, spec: DataSpec) -> WorldModel:
     return get_model(cfg.model_name).build(cfg.model, spec, cfg.runtime.chunk_size)
 
 
-def load_checkpoint(path: Path, model: WorldModel) -> dict:
+def read_checkpoint_file(path: Path) -> dict:
+    """The dict a trainer saved at ``path``; anything else (another file, a truncated or
+    foreign pickle, a checkpoint without weights) is a one-line RunError."""
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except (EOFError, RuntimeError, OSError) as e:
-        raise RunError(f"{path}: unreadable checkpoint ({e})") from None
+    except Exception as e:  # torch raises pickle, zip, EOF, OS and runtime errors alike
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise RunError(f"{path}: not a readable l2world checkpoint ({first})") from None
+    if not isinstance(ckpt, dict) or "model" not in ckpt:
+        raise RunError(f"{path}: not an l2world checkpoint (no model weights in it)")
+    return ckpt
+
+
+def load_checkpoint(path: Path, model: WorldModel) -> dict:
+    ckpt = read_checkpoint_file(path)
     if ckpt.get("model_name", model.name) != model.name:
         raise RunError(f"{path}: checkpoint of model {ckpt.get('model_name')!r}, not {model.name!r}")
     if ckpt.get("model_config") != model.config_dict():
@@ -173,7 +183,7 @@ def init_from(model: WorldModel, path: str | Path) -> dict:
     p = p / "ckpt.pt" if p.is_dir() else p
     if not p.is_file():
         raise RunError(f"optim.init_from: {p} is not a run directory or checkpoint file")
-    theirs = torch.load(p, map_location="cpu", weights_only=False)["model"]
+    theirs = read_checkpoint_file(p)["model"]
     ours = model.state_dict()
     n_ours, n_theirs = model.spec.n_actions, _source_n_actions(p)
     take, fresh, clash = {}, [], []

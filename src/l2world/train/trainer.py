@@ -23,6 +23,7 @@ from l2world.models.sequence import detach_state
 from l2world.train import distributed as dist
 from l2world.train.config import OptimConfig, RunConfig
 from l2world.train.data import BatchLoader, to_tensors
+from l2world import locks
 from l2world.train.run import (RunError, StopFlag, build_model, init_from, load_checkpoint,
                                prepare_run, resolve_device, save_atomic)
 
@@ -83,22 +84,34 @@ def train(cfg: RunConfig, dataset: str | Path, out: str | Path, progress: bool =
     spec = spec_of(ds.manifest, str(ds_dir / "manifest.json"))
     get_model(cfg.model_name).check_spec(spec, "train")
     ctx = dist.setup(cfg.runtime.device)
-    if ctx.is_main:
-        prepare_run(out, cfg, ds_dir, ds.manifest)
-    ctx.barrier()
-    if cfg.runtime.threads > 0:
-        torch.set_num_threads(cfg.runtime.threads)
-    device = ctx.device or resolve_device(cfg.runtime.device)
-    torch.manual_seed(cfg.optim.seed)
-    model = build_model(cfg, spec)
     opt_cfg, data_cfg = cfg.optim, cfg.data
     traj_len = int(ds.manifest["config"]["traj_len"])
     seq_len = data_cfg.seq_len or traj_len
+    # every check that can refuse the config comes before the run directory is written
     if seq_len > traj_len:
         raise RunError(f"data.seq_len={seq_len} exceeds the dataset's trajectory length {traj_len}")
     if opt_cfg.batch_size % ctx.world_size:
         raise RunError(f"optim.batch_size={opt_cfg.batch_size} is not divisible by the "
                        f"{ctx.world_size} ranks")
+    if ctx.is_main:
+        with locks.new_dir_removed_on_error(out):
+            locks.acquire(out, "run")
+            prepare_run(out, cfg, ds_dir, ds.manifest)
+    ctx.barrier()
+    try:
+        return _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step)
+    finally:
+        if ctx.is_main:
+            locks.release(out)
+
+
+def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step) -> Path:
+    opt_cfg, data_cfg = cfg.optim, cfg.data
+    if cfg.runtime.threads > 0:
+        torch.set_num_threads(cfg.runtime.threads)
+    device = ctx.device or resolve_device(cfg.runtime.device)
+    torch.manual_seed(cfg.optim.seed)
+    model = build_model(cfg, spec)
     total = total_steps(opt_cfg, len(ds))
     ckpt_path, log_path = out / "ckpt.pt", out / "metrics.jsonl"
     step = 0

@@ -1,0 +1,98 @@
+"""Reliability of the command line and the run directory (issue 20): a refused config leaves
+nothing behind, a second process on a busy directory is refused, a bad checkpoint is one
+line, flags of another family are refused, ``python -m l2world`` works."""
+
+import fcntl
+import os
+import subprocess
+import sys
+
+import pytest
+
+from helpers import tiny_config, tiny_dataset
+from l2world import locks
+from l2world.cli import main
+from l2world.train.run import RunError
+from l2world.train.trainer import train
+
+
+def test_refused_config_leaves_no_run_dir_and_the_fixed_one_trains(tmp_path):
+    data, out = tiny_dataset(tmp_path), tmp_path / "run"
+    with pytest.raises(RunError, match="seq_len"):
+        train(tiny_config(seq_len=100_000), data, out, progress=False)
+    assert not out.exists()
+    train(tiny_config(), data, out, progress=False)  # not refused as "a different config"
+    assert (out / "ckpt.pt").exists()
+
+
+def test_a_second_trainer_on_a_busy_run_dir_is_refused(tmp_path, capsys):
+    data, out = tiny_dataset(tmp_path), tmp_path / "run"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)  # another holder of the directory (a second open file)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        rc = main(["train", "--dataset", str(data), "--out", str(out), "--preset", "cartpole",
+                   "tiny", "--no-progress"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1 and "another process" in err
+        assert not any(out.iterdir())
+    finally:
+        os.close(fd)
+    train(tiny_config(), data, out, progress=False)  # free again once the holder is gone
+    with pytest.raises(locks.LockedError):  # and held while a train runs (from another fd)
+        with locks.locked(out, "run"):
+            fd2 = os.open(out, os.O_RDONLY)
+            try:
+                fcntl.flock(fd2, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise locks.LockedError("held") from None
+            finally:
+                os.close(fd2)
+
+
+def test_a_file_that_is_not_a_checkpoint_is_one_line(tmp_path, capsys):
+    data, run = tiny_dataset(tmp_path), tmp_path / "run"
+    train(tiny_config(), data, run, progress=False)
+    bad = tmp_path / "notes.pt"
+    bad.write_text("hello, not a checkpoint\n")
+    rc = main(["evaluate", "--run", str(run), "--checkpoint", str(bad), "--dataset", str(data),
+               "--out", str(tmp_path / "res"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "not a readable l2world checkpoint" in err
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["cartpole", "--dataset", "1-env", "--view", "topdown"], "--view"),
+    (["cartpole", "--dataset", "1-env", "--window", "5"], "--window"),
+    (["cartpole", "--dataset", "1-env", "--part", "1/2"], "--part"),
+    (["miniworld", "--envs", "2", "--maze-size", "9"], "--maze-size"),
+    (["maze", "--dataset", "cpu-many-l", "--window", "5"], "--window")])
+def test_flags_of_another_family_are_refused(argv, flag, tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["generate", *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert flag in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_python_m_l2world_and_train_help_lists_the_models():
+    from l2world.models.base import model_names
+    r = subprocess.run([sys.executable, "-m", "l2world", "train", "--help"], capture_output=True,
+                       text=True, check=True)
+    flat = " ".join(r.stdout.split())
+    assert all(name in flat for name in model_names())
+
+
+def test_a_second_generate_into_a_busy_dir_is_refused(tmp_path, capsys):
+    out = tmp_path / "d"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        assert main(["generate", "cartpole", "--dataset", "1-env", "--out", str(out),
+                     "--scale", "0.001", "--no-progress"]) == 2
+        assert "another process is writing this dataset" in capsys.readouterr().err
+    finally:
+        os.close(fd)
+    assert main(["generate", "cartpole", "--dataset", "1-env", "--out", str(out),
+                 "--scale", "0.001", "--no-progress"]) == 0
