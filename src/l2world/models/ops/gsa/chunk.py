@@ -12,7 +12,8 @@ chunk start, exp(b_t - b_j) = exp(b_t) * exp(-b_j), the intra-chunk parts become
 
 with hk_n, hv_n the states at the chunk start (``scan.ScanStates``). This is the form of fla's
 GLA/GSA kernels at the sub-chunk level; on the CPU it keeps all the work in batched matmuls
-and a few elementwise passes over [.., C, M] tensors, which autograd differentiates.
+and a few elementwise passes over [.., C, M] tensors, with the backward written out
+(``_Factorised``).
 
 The split is exact in real arithmetic but needs exp(-b_j) to stay finite: it is used when
 every chunk's total decay -b_end is at most half the exponent range of the accumulation dtype
@@ -30,7 +31,7 @@ import torch
 
 from l2world.models.ops.gsa.chunk_exact import exact_chunks
 from l2world.models.ops.gsa.naive import State
-from l2world.models.ops.gsa.scan import Chunked, ScanStates, chunk_inputs
+from l2world.models.ops.gsa.scan import Chunked, chunk_inputs, scan_backward, scan_forward
 
 PATHS = ("auto", "factorised", "exact")
 
@@ -40,27 +41,92 @@ def span_limit(dtype: torch.dtype) -> float:
     return 0.5 * math.log(torch.finfo(dtype).max)
 
 
+class _Factorised(torch.autograd.Function):
+    """The matmul form above for all chunks at once, with its backward written out.
+
+    q, k [n, C, K]; v [n, C, V]; s, b [n, C, M] (n = B * H * N, chunk-major within (B, H));
+    hk0 [B, H, K, M], hv0 [B, H, M, V] -> o [n, C, V], final hk, hv. Written out because under
+    autograd most of the time went to elementwise passes over gradients that the matmuls'
+    backward hands over transposed (strided loops) and to summing the gradients of tensors that
+    enter several products; here every elementwise pass runs on contiguous tensors and the
+    sums are fused into ``baddbmm``. Saves [.., C, M]-sized tensors only.
+    """
+
+    @staticmethod
+    def forward(ctx, q, k, v, s, b, hk0, hv0):
+        B, H, K, M = hk0.shape
+        n, C, V = v.shape
+        causal = torch.ones(C, C, dtype=b.dtype, device=b.device).tril_()
+        e = b.exp()  # chunk start -> t, <= 1
+        r = torch.exp(-b).mul_(s)  # write at j relative to the chunk start, >= s
+        e_end = e[:, -1]  # [n, M], the chunk's decay
+        w = r * e_end.unsqueeze(1)  # write at j as seen at the chunk end, <= s
+        hk, hk_final = scan_forward(hk0, e_end.view(B, H, -1, 1, M),
+                                    (k.mT @ w).view(B, H, -1, K, M))
+        hv, hv_final = scan_forward(hv0, e_end.view(B, H, -1, M, 1),
+                                    (w.mT @ v).view(B, H, -1, M, V))
+        hk, hv = hk.view(n, K, M), hv.view(n, M, V)
+        qk = (q @ k.mT).mul_(causal)
+        z = torch.baddbmm(q @ hk, qk, r)  # pass 1 before the decay to t
+        qv = (z * e).softmax(dim=-1)
+        p = qv * e
+        attn = (p @ r.mT).mul_(causal)
+        o = torch.baddbmm(p @ hv, attn, v)
+        ctx.save_for_backward(q, k, v, e, r, w, hk, hv, qk, z, qv, attn)
+        ctx.state_shape = (B, H, K, M)
+        return o, hk_final, hv_final
+
+    @staticmethod
+    def backward(ctx, d_o, d_hk_final, d_hv_final):
+        q, k, v, e, r, w, hk, hv, qk, z, qv, attn = ctx.saved_tensors
+        n, C, M = e.shape
+        causal = torch.ones(C, C, dtype=e.dtype, device=e.device).tril_()
+        d_o = torch.zeros_like(v) if d_o is None else d_o.contiguous()
+        p = qv * e
+        # pass 2: o = p @ hv + attn @ v, attn = tril(p @ r^T)
+        d_attn = (d_o @ v.mT).mul_(causal)
+        d_p = torch.baddbmm(d_o @ hv.mT, d_attn, r)
+        d_hv = p.mT @ d_o
+        d_v = attn.mT @ d_o
+        d_r = d_attn.mT @ p
+        # softmax and the decays: p = qv * e, qv = softmax(z * e)
+        d_e = d_p * qv
+        d_ok = d_p.mul_(e)
+        d_ok = qv * (d_ok - (d_ok * qv).sum(dim=-1, keepdim=True))
+        d_e.addcmul_(d_ok, z)
+        d_z = d_ok.mul_(e)
+        # pass 1: z = q @ hk + qk @ r, qk = tril(q k^T)
+        d_qk = (d_z @ r.mT).mul_(causal)
+        d_r.baddbmm_(qk.mT, d_z)
+        d_q = torch.baddbmm(d_z @ hk.mT, d_qk, k)
+        d_hk = q.mT @ d_z
+        d_k = d_qk.mT @ q
+        # the scans over chunk states, and the writes w that feed them
+        B, H, K, M = ctx.state_shape
+        e_end = e[:, -1]
+        d_hk0, d_ak, d_hk_writes = scan_backward(
+            e_end.view(B, H, -1, 1, M), hk.view(B, H, -1, K, M), d_hk.view(B, H, -1, K, M),
+            d_hk_final)
+        d_hv0, d_av, d_hv_writes = scan_backward(
+            e_end.view(B, H, -1, M, 1), hv.view(B, H, -1, M, hv.shape[-1]),
+            d_hv.view(B, H, -1, M, hv.shape[-1]), d_hv_final)
+        d_hk_writes, d_hv_writes = d_hk_writes.view(n, K, M), d_hv_writes.view(n, M, -1)
+        d_k.baddbmm_(w, d_hk_writes.mT)  # hk_writes = k^T @ w
+        d_v.baddbmm_(w, d_hv_writes)  # hv_writes = w^T @ v
+        d_w = torch.baddbmm(k @ d_hk_writes, v, d_hv_writes.mT)
+        d_r.addcmul_(d_w, e_end.unsqueeze(1))  # w = r * e_end
+        d_e[:, -1] += (d_w * r).sum(dim=1) + d_ak.reshape(n, M) + d_av.reshape(n, M)
+        d_b = d_e.mul_(e).sub_(d_r * r)  # e = exp(b), r = exp(-b) * s
+        d_s = d_r.div_(e)
+        return d_q, d_k, d_v, d_s, d_b, d_hk0, d_hv0
+
+
 def factorised_chunks(x: Chunked) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Chunked inputs -> (o [B, H, N, C, V], final hk, final hv), the matmul form above."""
-    q, k, v, s, b = x.q, x.k, x.v, x.s, x.b
-    C = b.shape[-2]
-    causal = torch.ones(C, C, dtype=b.dtype, device=b.device).tril_()
-    decay_in = b.exp()  # [B, H, N, C, M], chunk start -> t, <= 1
-    s_rel = torch.exp(-b) * s  # write at j relative to the chunk start, >= s
-    chunk_decay = decay_in[:, :, :, -1]  # [B, H, N, M]
-    write_out = s_rel * chunk_decay.unsqueeze(3)  # write at j, as seen at the chunk end
-
-    hk_writes = k.transpose(-1, -2) @ write_out  # [B, H, N, K, M]
-    hk, hk_final = ScanStates.apply(x.hk0, chunk_decay.unsqueeze(-2), hk_writes)
-    qk = (q @ k.transpose(-1, -2)) * causal  # [B, H, N, C, C]
-    qv = ((qk @ s_rel + q @ hk) * decay_in).softmax(dim=-1)  # [B, H, N, C, M]
-    p = qv * decay_in
-    attn = (p @ s_rel.transpose(-1, -2)) * causal  # [B, H, N, C, C]
-
-    hv_writes = write_out.transpose(-1, -2) @ v  # [B, H, N, M, V]
-    hv, hv_final = ScanStates.apply(x.hv0, chunk_decay.unsqueeze(-1), hv_writes)
-    o = p @ hv + attn @ v  # [B, H, N, C, V]
-    return o, hk_final, hv_final
+    B, H, N, C, V = x.v.shape
+    flat = (y.reshape(-1, C, y.shape[-1]) for y in (x.q, x.k, x.v, x.s, x.b))
+    o, hk, hv = _Factorised.apply(*flat, x.hk0, x.hv0)
+    return o.view(B, H, N, C, V), hk, hv
 
 
 def check_gates(g: torch.Tensor) -> None:

@@ -56,6 +56,28 @@ def chunk_inputs(q, k, v, s, g, scale, initial_state: State | None, C: int) -> C
     return Chunked(q * scale, k, v, s, g.cumsum(dim=3), hk0, hv0, T, out_dtype)
 
 
+def scan_forward(h0, a, u) -> tuple[torch.Tensor, torch.Tensor]:
+    """h_{n+1} = h_n * a_n + u_n over chunks -> (every h_n for n < N, h_N); shapes below."""
+    starts = u.new_empty(u.shape)
+    h = h0
+    for n in range(u.shape[2]):
+        starts[:, :, n] = h
+        h = torch.addcmul(u[:, :, n], h, a[:, :, n])
+    return starts, h
+
+
+def scan_backward(a, starts, d_starts, d_final) -> tuple[torch.Tensor, ...]:
+    """Gradients (d_h0, d_a, d_u) of ``scan_forward`` by one reverse loop; None means zeros."""
+    d_h = torch.zeros_like(starts[:, :, 0]) if d_final is None else d_final
+    d_u, d_a = torch.empty_like(starts), torch.empty_like(a)
+    for n in reversed(range(starts.shape[2])):
+        d_u[:, :, n] = d_h
+        d_a[:, :, n] = (d_h * starts[:, :, n]).sum_to_size(d_a[:, :, n].shape)
+        a_n = a[:, :, n]
+        d_h = d_h * a_n if d_starts is None else torch.addcmul(d_starts[:, :, n], d_h, a_n)
+    return d_h, d_a, d_u
+
+
 class ScanStates(torch.autograd.Function):
     """h_{n+1} = h_n * a_n + u_n over chunks; returns every h_n (n < N) and h_N.
 
@@ -67,22 +89,11 @@ class ScanStates(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, h0, a, u):
-        starts = u.new_empty(u.shape)
-        h = h0
-        for n in range(u.shape[2]):
-            starts[:, :, n] = h
-            h = torch.addcmul(u[:, :, n], h, a[:, :, n])
+        starts, h = scan_forward(h0, a, u)
         ctx.save_for_backward(a, starts)
         return starts, h
 
     @staticmethod
     def backward(ctx, d_starts, d_final):
         a, starts = ctx.saved_tensors
-        d_h = torch.zeros_like(starts[:, :, 0]) if d_final is None else d_final
-        d_u, d_a = torch.empty_like(starts), torch.empty_like(a)
-        for n in reversed(range(starts.shape[2])):
-            d_u[:, :, n] = d_h
-            d_a[:, :, n] = (d_h * starts[:, :, n]).sum_to_size(d_a[:, :, n].shape)
-            a_n = a[:, :, n]
-            d_h = d_h * a_n if d_starts is None else torch.addcmul(d_starts[:, :, n], d_h, a_n)
-        return d_h, d_a, d_u
+        return scan_backward(a, starts, d_starts, d_final)
