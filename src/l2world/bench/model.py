@@ -96,7 +96,7 @@ def _train_fns(cfg: ModelBenchConfig) -> dict:
     fla_naive = fla_naive_kernel()
 
     def fla_layer(x):
-        o, _ = gsa_fla(*gsa._inputs(x), kernel=fla_naive)
+        o, _ = gsa_fla(*gsa._inputs(x)[0], kernel=fla_naive)  # _inputs: (q..g), conv state
         return gsa._output(o)
 
     forwards = {"chunk": lambda x: gsa(x, mode="chunk")[0],
