@@ -133,8 +133,8 @@ def check_gates(g: torch.Tensor) -> None:
     """ValueError unless every log forget gate g [B, T, H, M] is <= 0 (NaN is let through).
 
     Always on, as it is cheap: one max over g, 0.12-0.14 ms for g [32, 200, 4, 64], under 0.1 %
-    of the 1.67 s training step of ``l2world bench gsa``'s default model (4 layers, one check
-    each) on this project's 2-core Xeon, torch 2.13.0+cpu, 1 thread; measured with
+    of the 1.67 s training step of the paper-size GSA sequence model (4 layers, one check
+    each, batch 32 x 200) on this project's 2-core Xeon, torch 2.13.0+cpu, 1 thread; measured with
     ``python -m timeit -s "import torch; from l2world.models.ops.gsa.chunk import check_gates;
     torch.set_num_threads(1); g = -torch.rand(32, 200, 4, 64)" "check_gates(g)"``.
     Skipped while torch.compile traces, where a data-dependent branch would break the graph.
