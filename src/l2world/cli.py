@@ -11,6 +11,7 @@ from l2world import __version__
 
 # generate flags that belong to some families only: {flag: families that take it}
 _FAMILY_FLAGS = {"view": ("maze",), "window": ("maze",), "part": ("maze",),
+                 "behaviour": ("maze",),
                  "texture_filter": ("maze",), "maze_size": ("maze",),
                  "eval_homogeneous_of": ("maze",), "eval_seen_of": ("maze", "miniworld"),
                  "eval_unseen_of": ("maze", "miniworld"), "envs": ("maze", "miniworld"),

@@ -54,6 +54,18 @@ class _Factorised(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, q, k, v, s, b, hk0, hv0):
+        # the inputs are already in the accumulation dtype (fp32 under bf16 autocast); autocast
+        # must not turn the products back into bf16 inside the written-out passes
+        with torch.autocast(q.device.type, enabled=False):
+            return _Factorised._forward(ctx, q, k, v, s, b, hk0, hv0)
+
+    @staticmethod
+    def backward(ctx, d_o, d_hk_final, d_hv_final):
+        with torch.autocast(d_o.device.type, enabled=False):
+            return _Factorised._backward(ctx, d_o, d_hk_final, d_hv_final)
+
+    @staticmethod
+    def _forward(ctx, q, k, v, s, b, hk0, hv0):
         B, H, K, M = hk0.shape
         n, C, V = v.shape
         causal = torch.ones(C, C, dtype=b.dtype, device=b.device).tril_()
@@ -77,7 +89,7 @@ class _Factorised(torch.autograd.Function):
         return o, hk_final, hv_final
 
     @staticmethod
-    def backward(ctx, d_o, d_hk_final, d_hv_final):
+    def _backward(ctx, d_o, d_hk_final, d_hv_final):
         q, k, v, e, r, w, hk, hv, qk, z, qv, attn = ctx.saved_tensors
         n, C, M = e.shape
         causal = torch.ones(C, C, dtype=e.dtype, device=e.device).tril_()
