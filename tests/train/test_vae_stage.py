@@ -123,6 +123,23 @@ def test_encode_store_means_equal_vae_encode(data, run, tmp_path):
     assert (out / "manifest.json").read_bytes() == before
 
 
+def test_encode_hashes_the_source_once_and_not_at_all_when_complete(data, run, tmp_path,
+                                                                   monkeypatch):
+    """A rerun of a complete encode (every rerun of the demo) must not re-hash the frame set;
+    a fresh encode hashes each source file once."""
+    import l2world.data.verify as verify
+    hashed = []
+    real = verify.sha256_file
+    monkeypatch.setattr(verify, "sha256_file", lambda path: hashed.append(path) or real(path))
+    out = encode_dataset(run, data, tmp_path / "lat", progress=False)
+    n_files = sum(len(e["files"]) for e in ShardedDataset(data).manifest["shards"])
+    assert len(hashed) == len(set(hashed)) == n_files
+    assert all(Path(p).is_relative_to(data) for p in hashed)
+    hashed.clear()
+    assert encode_dataset(run, data, out, progress=False) == out
+    assert hashed == []
+
+
 def test_encode_resumes_after_a_kill(data, run, tmp_path):
     out = encode_dataset(run, data, tmp_path / "full", progress=False)
     part = tmp_path / "part"

@@ -21,8 +21,10 @@ from tqdm import tqdm
 
 from l2world import __version__
 from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, ShardedDataset,
-                                 begin_dataset, finished_shard, write_json_atomic, write_shard)
+                                 begin_dataset, check_request, finished_shard, write_json_atomic,
+                                 write_shard)
 from l2world.data.spec import DataSpec, spec_of
+from l2world.data.verify import verify_dataset
 from l2world.models.vae import VAE, VAEError, frames_to_input, load_vae, read_checkpoint
 from l2world.train.run import resolve_device
 
@@ -78,7 +80,7 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
         raise DatasetError(f"encode: --batch-size must be >= 1, got {batch_size}")
     _check_finished(vae_path)
     vae, info = load_vae(vae_path)
-    src = ShardedDataset(src_dir, verify=True)  # checksums verified: the store vouches for it
+    src = ShardedDataset(src_dir)  # manifest only; verified below, once, if there is work
     sspec = spec_of(src.manifest, str(src_dir / "manifest.json"))
     res = vae.cfg.resolution
     if sspec.obs_kind != "image" or tuple(sspec.obs_shape) != (res, res, 3):
@@ -90,8 +92,13 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
               .hexdigest(), "resolution": res}
     request = {"format": FORMAT, "kind": "latent", "name": src.manifest.get("name"),
                "source_manifest_sha256": source["manifest_sha256"], "vae_sha256": info["sha256"]}
-    if begin_dataset(out, request):
+    # a complete store returns before the source is hashed (a rerun of the demo would otherwise
+    # re-read every frame of the set)
+    check_request(out, request)
+    if (out / "manifest.json").exists():
         return out
+    verify_dataset(src_dir, progress=False)  # checksums verified: the store vouches for them
+    begin_dataset(out, request)
     for name in COPIED_FILES:
         if (src_dir / name).exists():
             shutil.copyfile(src_dir / name, out / name)
