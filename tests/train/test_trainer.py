@@ -210,3 +210,23 @@ def test_every_preset_key_is_known_to_some_section_or_model():
     for name, preset in PRESETS.items():
         assert set(preset) <= known, (name, set(preset) - known)
     assert set(DEFAULT_PRESET) == set(model_names()) and set(DEFAULT_PRESET.values()) <= set(PRESETS)
+
+
+def test_checkpoint_carries_the_cuda_rng_state_where_cuda_trains(data, tmp_path, monkeypatch):
+    """Image-model masks and NWM noise are drawn on the training device, so a CUDA resume is
+    exact only if the checkpoint carries that device's generator (tests/gpu checks it for real)."""
+    from l2world.train import run as run_mod
+    ckpt = torch.load(train(tiny_config(max_steps=1), data, tmp_path / "r", progress=False)
+                      / "ckpt.pt", weights_only=False)
+    assert ckpt["cuda_rng"] is None and ckpt["torch_rng"].dtype == torch.uint8  # on a CPU
+    fake, seen = torch.arange(8, dtype=torch.uint8), []
+    monkeypatch.setattr(run_mod.torch.cuda, "get_rng_state", lambda device: fake)
+    monkeypatch.setattr(run_mod.torch.cuda, "set_rng_state",
+                        lambda state, device: seen.append((state, device)))
+    cuda = torch.device("cuda", 1)
+    states = run_mod.torch_rng_states(cuda)
+    assert states["cuda_rng"] is fake
+    run_mod.restore_torch_rng(states, cuda)
+    assert seen == [(fake, cuda)]
+    run_mod.restore_torch_rng(states, torch.device("cpu"))  # a CPU resume leaves CUDA alone
+    assert len(seen) == 1

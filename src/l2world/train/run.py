@@ -63,6 +63,22 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
+def torch_rng_states(device: torch.device) -> dict:
+    """The torch RNG states a checkpoint carries for an exact resume: the CPU generator's and,
+    on CUDA, the training device's (masks and noise are drawn there: models/image.py, nwm.py).
+    One device, not ``get_rng_state_all()``: a process trains on one device, and under torchrun
+    rank 0 would save the other ranks' devices as its own process sees them (never drawn from)."""
+    return {"torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None}
+
+
+def restore_torch_rng(ckpt: dict, device: torch.device) -> None:
+    """Undo ``torch_rng_states``; a CPU checkpoint resumed on CUDA keeps the seeded CUDA state."""
+    torch.set_rng_state(ckpt["torch_rng"])
+    if device.type == "cuda" and ckpt.get("cuda_rng") is not None:
+        torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
+
+
 def save_atomic(obj, path: Path) -> None:
     """torch.save to a temporary name, fsync, rename: a kill leaves the old file or the new."""
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")

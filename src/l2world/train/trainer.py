@@ -25,7 +25,8 @@ from l2world.train.config import OptimConfig, RunConfig
 from l2world.train.data import BatchLoader, to_tensors
 from l2world import locks
 from l2world.train.run import (RunError, StopFlag, build_model, init_from, load_checkpoint,
-                               prepare_run, resolve_device, save_atomic)
+                               prepare_run, resolve_device, restore_torch_rng, save_atomic,
+                               torch_rng_states)
 
 
 def lr_at(cfg: OptimConfig, step: int, total: int) -> float:
@@ -128,7 +129,7 @@ def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step
                             weight_decay=opt_cfg.weight_decay)
     if ckpt is not None:
         opt.load_state_dict(ckpt["optimizer"])
-        torch.set_rng_state(ckpt["torch_rng"])
+        restore_torch_rng(ckpt, device)
         step = ckpt["step"]
     if ctx.is_main:
         truncate_log(log_path, step)
@@ -138,7 +139,7 @@ def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step
 
     def save(path: Path):
         save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                     "torch_rng": torch.get_rng_state(), "model_name": model.name,
+                     **torch_rng_states(device), "model_name": model.name,
                      "model_config": model.config_dict(), "run_config": cfg.to_dict()}, path)
 
     # bf16 autocast where it pays (measured: convolutions 2-4x on GPUs; on this CPU the GSA

@@ -25,7 +25,8 @@ from l2world.config import diff, to_dict
 from l2world.data.format import DatasetError, ShardedDataset, read_json, write_json_atomic
 from l2world.data.spec import spec_of
 from l2world.models.vae import VAE, frames_to_input, n_params, psnr, vae_loss
-from l2world.train.run import RunError, manifest_digest, resolve_device, save_atomic
+from l2world.train.run import (RunError, manifest_digest, resolve_device, restore_torch_rng,
+                               save_atomic, torch_rng_states)
 # lr_at reads only lr, lr_final and warmup_steps, which VAETrainConfig has too
 from l2world.train.run import StopFlag
 from l2world.train.trainer import lr_at, truncate_log
@@ -187,18 +188,14 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
         vae.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         rng.bit_generator.state = ckpt["rng"]
-        torch.set_rng_state(ckpt["torch_rng"])
-        if device.type == "cuda" and ckpt.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
+        restore_torch_rng(ckpt, device)
         step = ckpt["step"]
     truncate_log(mpath, step if ckpt_path.exists() else -1)
 
     def checkpoint():
         save_atomic({"model": vae.state_dict(), "optimizer": opt.state_dict(), "step": step,
                      "total_steps": total, "rng": rng.bit_generator.state,
-                     "torch_rng": torch.get_rng_state(),
-                     "cuda_rng": (torch.cuda.get_rng_state(device) if device.type == "cuda"
-                                  else None),
+                     **torch_rng_states(device),
                      "vae_config": cfg.model_config().to_dict(), "train_config": to_dict(cfg)},
                     ckpt_path)
 
