@@ -23,6 +23,11 @@ def tiny_model_bench():
     return bench_model(ModelBenchConfig(**TINY))
 
 
+def test_bench_model_says_which_chunk_backend_ran(tiny_model_bench):
+    assert tiny_model_bench["settings"]["device"] == "cpu"
+    assert tiny_model_bench["chunk_backend"] == "ours"  # fla's kernel only on CUDA
+
+
 def test_bench_model_train_rows_ratios_and_medians(tiny_model_bench):
     rows, ratios = tiny_model_bench["train"], tiny_model_bench["train_ratios"]
     measured = [r for r in rows if "skipped" not in r]
@@ -77,7 +82,8 @@ def test_bench_model_inference_state_is_flat_and_kv_cache_grows(tiny_model_bench
         assert q["value"] == pytest.approx(ms[q["model"], 50, q["threads"]]
                                            / ms[q["model"], 5, q["threads"]])
     assert len(result["inference_ratios"]) == 4
-    assert result["settings"] == {**TINY, "threads": (1, 2), "max_seconds": 30.0, "chunk_size": 16}
+    assert result["settings"] == {**TINY, "threads": (1, 2), "max_seconds": 30.0, "chunk_size": 16,
+                                  "device": "cpu"}
     assert result["memory"] == []
 
 
@@ -106,7 +112,7 @@ def test_decode_peak_rss_reports_state_bytes_and_a_peak_at_least_the_start():
 
 
 @pytest.mark.parametrize("bad", [{"seq_lens": ()}, {"threads": (0,)}, {"max_seconds": 0},
-                                 {"d_model": 10, "n_heads": 4}])
+                                 {"d_model": 10, "n_heads": 4}, {"device": "gpu0"}])
 def test_bench_model_refuses_bad_settings(bad):
     with pytest.raises(ConfigError, match="bench model"):
         ModelBenchConfig(**bad)

@@ -73,10 +73,18 @@ def test_cli_flags_reach_the_settings():
             s["repeats"], s["tokens_per_batch"], s["threads"], s["variants"], s["compile"]) == (
         (33,), 8, 16, 2, 4, 1, 66, (1,), ("chunk", "sdpa"), False)
     assert {x["variant"] for x in r["rows"]} == {"chunk", "sdpa", "roofline"}
+    assert parser().parse_args(["bench", "gsa", "--device", "cuda"]).device == "cuda"
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="the CPU's skip reason")
+def test_fla_kernel_is_skipped_off_cuda_with_the_reason(tiny):
+    skipped = [r["skipped"] for r in tiny["rows"] if r["variant"] == "fla"]
+    assert len(skipped) == 2 and all("needs a CUDA device" in r for r in skipped)
 
 
 @pytest.mark.parametrize("bad", [{"seq_lens": (0,)}, {"chunk_size": 0},
-                                 {"d_model": 10, "n_heads": 4}, {"variants": ("fast",)}])
+                                 {"d_model": 10, "n_heads": 4}, {"variants": ("fast",)},
+                                 {"device": "gpu0"}])
 def test_bad_settings_are_refused(bad):
     with pytest.raises(ConfigError, match="bench gsa"):
         GSABenchConfig(**bad)

@@ -27,7 +27,8 @@ def add_bench_args(parser) -> None:
     add("--threads", type=ints, metavar="N,N",
         help="gsa, model: torch thread counts (gsa 1, model 1,2)")
     add("--variants", type=lambda text: tuple(text.split(",")), metavar="NAME,NAME",
-        help="gsa: chunk,chunk-exact,naive,fla-naive,sdpa (default all)")
+        help="gsa: chunk,chunk-exact,naive,fla-naive,fla,sdpa (default all)")
+    add("--device", help="gsa, model: torch device, e.g. cuda (default cpu)")
     add("--compile", dest="compile_gsa", action="store_true",
         help="gsa: also time torch.compile of gsa_chunk (minutes of compiling)")
     add("--max-seconds", type=float, help="model: skip a variant projected slower per call (30)")

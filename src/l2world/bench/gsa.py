@@ -9,6 +9,7 @@ and s = 1 - exp(g) as in the layer; loss mean(o^2)):
     chunk-compiled ``torch.compile`` of ``gsa_chunk`` (only with compile=True; minutes to build)
     naive          our reference ``gsa_naive`` (Python loop over T)
     fla-naive      fla's ``naive_recurrent_gsa`` (when fla is installed; a loop over T)
+    fla            fla's Triton ``chunk_gsa`` (CUDA with fla installed; else skipped)
     sdpa           causal ``scaled_dot_product_attention`` of the same heads [B, H, T, K]
 
 FLOPs per token (fp32, backward counted as twice the forward):
@@ -19,6 +20,7 @@ FLOPs per token (fp32, backward counted as twice the forward):
     SDPA 3 * H * (K + V) (T + 1)  q k^T and A v over the (T + 1) / 2 keys a token sees on average.
 Roofline: the faster of two fp32 ``torch.mm`` (512 x 512 x 512; the [B*T, D] x [D, D] projection
 of the same tokens), timed in every repeat beside the variants on the same threads.
+``device``: where every tensor lives; on CUDA each timed call is bracketed by synchronisations.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import torch.nn.functional as F
 
 from l2world.config import ConfigError
 
-VARIANTS = ("chunk", "chunk-exact", "naive", "fla-naive", "sdpa")
+VARIANTS = ("chunk", "chunk-exact", "naive", "fla-naive", "fla", "sdpa")
 NAIVE = ("naive", "fla-naive")
 
 
@@ -52,6 +54,7 @@ class GSABenchConfig:
     repeats: int = 3  # timed samples per (variant, T, threads); medians are reported
     variants: tuple[str, ...] = VARIANTS
     compile: bool = False  # also "chunk-compiled" (torch.compile of gsa_chunk)
+    device: str = "cpu"  # torch device of the inputs and the roofline matmuls
 
     def __post_init__(self):
         for key in ("d_model", "n_heads", "n_slots", "chunk_size", "tokens_per_batch",
@@ -65,6 +68,10 @@ class GSABenchConfig:
             if not getattr(self, key) or min(getattr(self, key)) < 1:
                 raise ConfigError(f"bench gsa: {key} must be a non-empty list of values >= 1, "
                                   f"got {list(getattr(self, key))}")
+        try:
+            torch.device(self.device)
+        except RuntimeError:
+            raise ConfigError(f"bench gsa: device {self.device!r} is not a torch device") from None
         unknown = set(self.variants) - set(VARIANTS)
         if unknown:
             raise ConfigError(f"bench gsa: unknown variants {sorted(unknown)}; valid: "
@@ -83,7 +90,7 @@ def _op(name: str, cfg: GSABenchConfig):
     """name -> fn(q, k, v, f) returning the output to take the loss of, or None if unavailable."""
     from l2world.models.ops.gsa import gsa_chunk, gsa_naive
     from l2world.models.ops.gsa.chunk import gsa_chunk_path
-    from l2world.models.ops.gsa.fla import fla_naive_kernel, gsa_fla
+    from l2world.models.ops.gsa.fla import fla_available, fla_naive_kernel, gsa_fla
     C = cfg.chunk_size
     if name == "sdpa":
         return lambda q, k, v, f: F.scaled_dot_product_attention(
@@ -97,6 +104,10 @@ def _op(name: str, cfg: GSABenchConfig):
         if kernel is None:
             return None
         gsa["fla-naive"] = lambda *a: gsa_fla(*a, kernel=kernel)
+    if name == "fla":
+        if not fla_available(cfg.device):
+            return None
+        gsa["fla"] = gsa_fla
 
     def run(q, k, v, f):
         g = F.logsigmoid(f) / 8
@@ -119,7 +130,8 @@ def _train_call(op, B: int, T: int, cfg: GSABenchConfig):
     H, M = cfg.n_heads, cfg.n_slots
     K = cfg.d_model // H
     gen = torch.Generator().manual_seed(T)
-    leaves = [torch.randn(B, T, H, X, generator=gen).requires_grad_() for X in (K, K, K, M)]
+    leaves = [torch.randn(B, T, H, X, generator=gen).to(cfg.device).requires_grad_()
+              for X in (K, K, K, M)]
 
     def call():
         for x in leaves:
@@ -135,14 +147,18 @@ def _roofline_calls(cfg: GSABenchConfig) -> dict:
     shapes = {"mm 512x512x512": (512, 512, 512), f"mm {n}x{D}x{D}": (n, D, D)}
     calls = {}
     for name, (a, b, c) in shapes.items():
-        x, y = torch.randn(a, b, generator=gen), torch.randn(b, c, generator=gen)
+        x, y = (torch.randn(*shape, generator=gen).to(cfg.device) for shape in ((a, b), (b, c)))
         calls[name] = ((lambda x=x, y=y: torch.mm(x, y)), 2 * a * b * c)
     return calls
 
 
 def _seconds(fn) -> float:
+    """Wall time of fn(); CUDA work queued before or by it is waited for (no-op on a CPU)."""
+    sync = torch.cuda.synchronize if torch.cuda.is_initialized() else (lambda: None)
+    sync()
     start = time.perf_counter()
     fn()
+    sync()
     return time.perf_counter() - start
 
 
@@ -156,8 +172,9 @@ def _rows_at(T: int, cfg: GSABenchConfig, roofs: dict) -> list[dict]:
         B = max(1, (cfg.naive_tokens if name in NAIVE else cfg.tokens_per_batch) // T)
         op = _op(name, cfg)
         if op is None:
-            rows.append({"T": T, "variant": name, "skipped": "fla is not installed "
-                         "(pip install '.[fla]')"})
+            rows.append({"T": T, "variant": name, "skipped": (
+                "needs a CUDA device and fla's Triton kernel" if name == "fla" else
+                "fla is not installed") + " (pip install '.[fla]')"})
         elif name in NAIVE and T > cfg.naive_max_len:
             rows.append({"T": T, "variant": name, "skipped": f"T > naive_max_len "
                          f"{cfg.naive_max_len} (a Python loop over T)"})
@@ -232,7 +249,8 @@ def bench_gsa_from_args(args) -> dict:
     fields = set_flags(args, {"d_model": "d_model", "heads": "n_heads", "slots": "n_slots",
                               "chunk_size": "chunk_size", "repeats": "repeats",
                               "seq_lens": "seq_lens", "tokens_per_batch": "tokens_per_batch",
-                              "threads": "threads", "variants": "variants"})
+                              "threads": "threads", "variants": "variants",
+                              "device": "device"})
     if getattr(args, "seq_len", None) is not None:
         fields["seq_lens"] = (args.seq_len,)
     if getattr(args, "compile_gsa", False):

@@ -13,6 +13,10 @@ decoding, after the prefill's memory was handed back and the peak counter reset.
 World models (``bench/world_models.py``): parameters, training frames/s and inference ms/step of
 L2World, ``dreamer`` and ``nwm`` at the CPU presets, side by side.
 
+``device``: where the training and inference benches run (the layer's "chunk" mode takes fla's
+Triton kernel on CUDA when fla is installed: ``chunk_backend`` in the JSON says which); peak RSS
+and the world-model rows are CPU measurements and are skipped on another device.
+
 Timings alternate variants, thread counts and positions within each repeat, so that load from
 other jobs on a shared machine spreads over all of them; the JSON keeps every sample and
 reports medians. A (variant, T) pair whose time per call, projected from the smaller T, exceeds
@@ -29,16 +33,17 @@ import math
 import multiprocessing
 import os
 import statistics
-import time
 from dataclasses import dataclass
 
 import torch
 
 from l2world.bench.args import SIZE_FLAGS, set_flags
 from l2world.bench.baselines import CausalAttention, KVTransformer, cache_bytes
+from l2world.bench.gsa import _seconds  # wall time, CUDA synchronised
 from l2world.bench.world_models import bench_world_models
 from l2world.config import ConfigError
 from l2world.models.gsa import GatedSlotAttention
+from l2world.models.ops.gsa import resolve_backend
 from l2world.models.ops.gsa.fla import fla_naive_kernel, gsa_fla
 from l2world.models.sequence import SequenceConfig, SequenceModel
 
@@ -63,6 +68,7 @@ class ModelBenchConfig:
     memory: bool = True  # peak RSS of decoding, one fresh process per (model, P)
     # L2World next to the baselines at these presets (bench/world_models.py); () = off
     world_models: tuple[str, ...] = ("cpu", "maze-cpu")
+    device: str = "cpu"  # torch device of the training and inference benches
 
     def __post_init__(self):
         for key in ("d_model", "n_heads", "n_slots", "n_layers", "chunk_size",
@@ -77,22 +83,22 @@ class ModelBenchConfig:
             if not values or min(values) < 1:
                 raise ConfigError(f"bench model: {key} must be a non-empty list of values >= 1, "
                                   f"got {list(values)}")
+        try:
+            torch.device(self.device)
+        except RuntimeError:
+            raise ConfigError(f"bench model: device {self.device!r} is not a torch "
+                              "device") from None
         if self.max_seconds <= 0:
             raise ConfigError(f"bench model: max_seconds must be > 0, got {self.max_seconds}")
-
-
-def _seconds(fn) -> float:
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
 
 
 def _train_fns(cfg: ModelBenchConfig) -> dict:
     """variant -> callable(x [B, T, D]) running forward + backward; GSA variants share one layer
     (same weights, same projections), only the op differs."""
     torch.manual_seed(0)
-    gsa = GatedSlotAttention(cfg.d_model, cfg.n_heads, cfg.n_slots, chunk_size=cfg.chunk_size)
-    attn = CausalAttention(cfg.d_model, cfg.n_heads)
+    gsa = GatedSlotAttention(cfg.d_model, cfg.n_heads, cfg.n_slots,
+                             chunk_size=cfg.chunk_size).to(cfg.device)
+    attn = CausalAttention(cfg.d_model, cfg.n_heads).to(cfg.device)
     fla_naive = fla_naive_kernel()
 
     def fla_layer(x):
@@ -140,7 +146,8 @@ def bench_train(cfg: ModelBenchConfig) -> tuple[list[dict], list[dict]]:
                          "(pip install '.[fla]')"})
     for T in sorted(set(cfg.seq_lens)):
         B = max(1, cfg.tokens_per_batch // T)
-        x = torch.randn(B, T, cfg.d_model, generator=torch.Generator().manual_seed(T))
+        x = torch.randn(B, T, cfg.d_model, generator=torch.Generator().manual_seed(T)).to(
+            cfg.device)
         active = []
         for name in (n for n in TRAIN_VARIANTS if n in fns):
             guess = _projected(history[name], T, B * T)
@@ -185,16 +192,16 @@ def _inference_model(cfg: ModelBenchConfig, kind: str):
     if kind == "gsa":
         return SequenceModel(SequenceConfig(d_model=cfg.d_model, n_layers=cfg.n_layers,
                                             n_heads=cfg.n_heads, n_slots=cfg.n_slots,
-                                            chunk_size=cfg.chunk_size)).eval()
-    return KVTransformer(cfg.d_model, cfg.n_heads, cfg.n_layers).eval()
+                                            chunk_size=cfg.chunk_size)).to(cfg.device).eval()
+    return KVTransformer(cfg.d_model, cfg.n_heads, cfg.n_layers).to(cfg.device).eval()
 
 
 def _prefilled(cfg: ModelBenchConfig, kind: str, P: int):
     """(decode(n) running n steps from position P, bytes of the state or cache at P)."""
     model = _inference_model(cfg, kind)
     gen = torch.Generator().manual_seed(P)
-    prefix = torch.randn(1, P, cfg.d_model, generator=gen)
-    xs = torch.randn(cfg.decode_steps, 1, cfg.d_model, generator=gen)
+    prefix = torch.randn(1, P, cfg.d_model, generator=gen).to(cfg.device)
+    xs = torch.randn(cfg.decode_steps, 1, cfg.d_model, generator=gen).to(cfg.device)
     with torch.no_grad():
         if kind == "gsa":
             _, state = model(prefix)
@@ -288,9 +295,12 @@ def bench_model(cfg: ModelBenchConfig | None = None) -> dict:
         infer = bench_inference(cfg)
     finally:
         torch.set_num_threads(previous)
-    memory = bench_memory(cfg) if cfg.memory else []
-    world = bench_world_models(cfg.world_models, min(cfg.repeats, 3)) if cfg.world_models else []
+    on_cpu = torch.device(cfg.device).type == "cpu"
+    memory = bench_memory(cfg) if cfg.memory and on_cpu else []
+    world = (bench_world_models(cfg.world_models, min(cfg.repeats, 3))
+             if cfg.world_models and on_cpu else [])
     return {"settings": dataclasses.asdict(cfg), "dtype": "float32",
+            "chunk_backend": resolve_backend("auto", cfg.device),
             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
             "fla": _fla_version(), "train": train, "train_ratios": ratios,
             "inference": infer, "inference_ratios": _position_ratios(infer, cfg),
@@ -318,7 +328,8 @@ def _fla_version():
 def bench_model_from_args(args) -> dict:
     """``l2world bench model``: the flags of ``bench.args`` that are set override the defaults."""
     fields = set_flags(args, {**SIZE_FLAGS, **{k: k for k in (
-        "seq_lens", "tokens_per_batch", "threads", "max_seconds", "positions", "decode_steps")}})
+        "seq_lens", "tokens_per_batch", "threads", "max_seconds", "positions", "decode_steps",
+        "device")}})
     if getattr(args, "no_memory", False):
         fields["memory"] = False
     if getattr(args, "no_world_models", False):

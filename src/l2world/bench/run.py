@@ -20,7 +20,8 @@ def machine() -> dict:
         pass
     return {"cpu": cpu or platform.processor(), "cores": os.cpu_count(),
             "python": platform.python_version(), "torch": torch.__version__,
-            "torch_threads": torch.get_num_threads()}
+            "torch_threads": torch.get_num_threads(), "cuda": torch.version.cuda,
+            "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None}
 
 
 def _timed_generate(generate, name: str, scale: float, workers: int) -> tuple[float, dict, int]:
