@@ -1,11 +1,12 @@
-"""fla's GSA ops behind our contract (l2world.models.ops.gsa.fla) and the backend dispatch."""
+"""fla's GSA ops behind our contract (l2world.models.ops.gsa.fla) and the backend dispatch; the
+Triton kernel itself on CUDA: tests/gpu/test_gsa_cuda.py."""
 
 import pytest
 import torch
 
 from l2world.models.ops.gsa import (GSABackendError, gsa_chunk, gsa_chunkwise, gsa_fla,
                                     gsa_naive, resolve_backend)
-from l2world.models.ops.gsa.fla import fla_chunk_kernel, fla_naive_kernel
+from l2world.models.ops.gsa.fla import fla_naive_kernel
 from test_gsa_ops import make_inputs, outputs_and_grads
 
 NAMES = ["o", "hk", "hv", "dq", "dk", "dv", "ds", "dg", "dhk0", "dhv0"]
@@ -75,19 +76,3 @@ def test_backend_dispatch_on_cpu():
                            chunk_size=8)
     assert torch.equal(o, o2) and all(torch.equal(a, b) for a, b in zip(state, state2))
 
-
-@pytest.mark.gpu
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-@pytest.mark.skipif(fla_chunk_kernel() is None, reason="needs fla with triton (pip install '.[fla]')")
-@pytest.mark.parametrize("T", [63, 500])
-def test_fla_chunk_on_cuda_matches_our_naive(T):
-    """fla's Triton kernel through our contract against our naive reference (fp64 on the same
-    device): outputs, final state and gradients, odd T, carried state. fp32 inputs; Triton's
-    dots may use TF32, hence the relative tolerance."""
-    assert resolve_backend("auto", "cuda") == "fla"
-    inputs = make_inputs(2, T, 4, 32, 32, 64)
-    cuda = [x.cuda() for x in inputs[:5]], tuple(x.cuda() for x in inputs[5])
-    want = outputs_and_grads(gsa_naive, *cuda[0], cuda[1])
-    f32 = [x.float() for x in cuda[0]], tuple(x.float() for x in cuda[1])
-    got = outputs_and_grads(gsa_fla, *f32[0], f32[1])
-    assert_rel_close(got, want, tol=5e-3)

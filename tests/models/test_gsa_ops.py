@@ -27,8 +27,9 @@ def outputs_and_grads(fn, q, k, v, s, g, h0, **kw):
     [o, hk, hv, dq, dk, dv, ds, dg, dhk0, dhv0]."""
     leaves = [x.detach().requires_grad_() for x in (q, k, v, s, g, *h0)]
     o, (hk, hv) = fn(*leaves[:5], initial_state=tuple(leaves[5:]), output_final_state=True, **kw)
-    gen = torch.Generator().manual_seed(1)
-    loss = sum((x * torch.randn(x.shape, generator=gen, dtype=x.dtype)).sum() for x in (o, hk, hv))
+    gen = torch.Generator().manual_seed(1)  # the same weights for every dtype and device
+    loss = sum((x * torch.randn(x.shape, generator=gen, dtype=F64).to(x)).sum()
+               for x in (o, hk, hv))
     return [o, hk, hv, *torch.autograd.grad(loss, leaves)]
 
 
