@@ -151,7 +151,7 @@ def test_long_memory_heads_start_with_long_half_lives_and_keep_parity():
     m = tiny_model(long_memory_heads=1)
     gsa = m.seq.blocks[0].mixer
     x = torch.randn(4, 16)
-    g = gsa._inputs(x)[4]  # log forget gates [4, H, M]
+    g = gsa._inputs(x)[0][4]  # log forget gates [4, H, M]
     half_life = torch.log(torch.tensor(0.5)) / g
     assert half_life[:, 0].min() > 1000 and half_life[:, 1].max() < 100
     b = batch(T=21)

@@ -35,7 +35,7 @@ import torch.nn.functional as F
 
 from l2world.data.spec import DataSpec
 from l2world.models.base import ModelError, WorldModel, register
-from l2world.models.sequence import SequenceConfig, SequenceModel
+from l2world.models.sequence import SequenceConfig, SequenceModel, lever_options
 from l2world.models.ssim import ssim
 from l2world.models.vae import VAE, VAEConfig, frames_to_input, psnr, read_checkpoint
 from l2world.models.world_model import LatentDecoder, gsa_memory_features
@@ -59,6 +59,12 @@ class ImageModelConfig:
     mask_loss_weight: float = 1.0  # loss weight of targets whose input was masked
     long_memory_heads: int = 0  # heads per layer whose forget gates start near 1 (models/gsa.py)
     long_memory_bias: float = 6.0  # their initial gate-logit bias
+    # the recall levers, as in l2world-raw (models.sequence, docs/model.md)
+    mixers: str = ""  # per layer g (GSA) or a (causal softmax attention); "" = all GSA
+    short_conv: int = 0  # causal depthwise conv kernel on every mixer's q, k, v (fla: 4)
+    gate_half_life_min: float = 0.0  # > 0: GSA slots start at half-lives spread from this ...
+    gate_half_life_max: float = 0.0  # ... to this many steps
+    rope: bool = True  # RoPE in the attention layers
 
     def __post_init__(self):
         for k in ("d_model", "n_layers", "n_heads", "n_slots", "mask_span_min"):
@@ -81,6 +87,14 @@ class ImageModelConfig:
         for k in ("pixel_loss_weight", "mask_loss_weight", "gate_logit_normalizer"):
             if getattr(self, k) < 0:
                 raise ModelError(f"model.{k} must be >= 0, got {getattr(self, k)}")
+        self.sequence_config()  # checks the levers
+
+    def sequence_config(self, chunk_size: int = 16) -> SequenceConfig:
+        return SequenceConfig(
+            d_model=self.d_model, n_layers=self.n_layers, n_heads=self.n_heads,
+            n_slots=self.n_slots, gate_logit_normalizer=self.gate_logit_normalizer,
+            chunk_size=chunk_size, long_memory_heads=self.long_memory_heads,
+            long_memory_bias=self.long_memory_bias, **lever_options(self))
 
 
 def gaussian_kl(mu_p, sigma_p, mu_q, sigma_q) -> torch.Tensor:
@@ -116,10 +130,7 @@ class ImageWorldModel(WorldModel):
         self.obs_enc = nn.Sequential(nn.Linear(Z, d), nn.GELU(), nn.Linear(d, d))  # f_S
         self.act_enc = nn.Embedding(spec.n_actions, d)  # f_A
         self.mask_token = nn.Parameter(torch.zeros(d))
-        self.seq = SequenceModel(SequenceConfig(
-            d_model=d, n_layers=cfg.n_layers, n_heads=cfg.n_heads, n_slots=cfg.n_slots,
-            gate_logit_normalizer=cfg.gate_logit_normalizer, chunk_size=chunk_size,
-            long_memory_heads=cfg.long_memory_heads, long_memory_bias=cfg.long_memory_bias))
+        self.seq = SequenceModel(cfg.sequence_config(chunk_size))
         self.latent_dec = LatentDecoder(d)  # g_S
         self.head = nn.Linear(d, 2 * Z)
         nn.init.zeros_(self.head.weight)

@@ -54,6 +54,18 @@ class SequenceConfig:
         return self.mixers or "g" * self.n_layers
 
 
+def lever_options(cfg) -> dict:
+    """The recall levers of a model config that carries them (fields ``mixers``, ``short_conv``,
+    ``gate_half_life_min/max``, ``rope``) as ``SequenceConfig`` keywords; checks that the two
+    half-life bounds are set together."""
+    lo, hi = cfg.gate_half_life_min, cfg.gate_half_life_max
+    if (lo > 0) != (hi > 0):
+        raise ModelError("model.gate_half_life_min and model.gate_half_life_max are set "
+                         "together (both > 0) or not at all")
+    return dict(mixers=cfg.mixers, short_conv=cfg.short_conv, rope=cfg.rope,
+                gate_half_lives=(lo, hi) if lo > 0 else None)
+
+
 def detach_state(state):
     """The same (nested list/tuple of) state tensors, cut from the autograd graph."""
     if state is None:

@@ -25,7 +25,7 @@ import torch.nn as nn
 
 from l2world.data.spec import DataSpec
 from l2world.models.base import ModelError, WorldModel, register
-from l2world.models.sequence import SequenceConfig, SequenceModel
+from l2world.models.sequence import SequenceConfig, SequenceModel, lever_options
 
 
 def _positive(cfg, *names):
@@ -52,18 +52,12 @@ class WorldModelConfig:
         if self.d_model % self.n_heads:
             raise ModelError(f"model.d_model={self.d_model} must be divisible by "
                              f"model.n_heads={self.n_heads}")
-        if (self.gate_half_life_min > 0) != (self.gate_half_life_max > 0):
-            raise ModelError("model.gate_half_life_min and model.gate_half_life_max are set "
-                             "together (both > 0) or not at all")
-        self.sequence_config()  # checks mixers and short_conv
+        self.sequence_config()  # checks the levers
 
     def sequence_config(self, chunk_size: int = 16) -> SequenceConfig:
-        half_lives = ((self.gate_half_life_min, self.gate_half_life_max)
-                      if self.gate_half_life_min > 0 else None)
         return SequenceConfig(d_model=self.d_model, n_layers=self.n_layers, n_heads=self.n_heads,
-                              n_slots=self.n_slots, chunk_size=chunk_size, mixers=self.mixers,
-                              short_conv=self.short_conv, gate_half_lives=half_lives,
-                              rope=self.rope)
+                              n_slots=self.n_slots, chunk_size=chunk_size,
+                              **lever_options(self))
 
 
 def gsa_memory_features(state, pattern: str) -> dict[int, torch.Tensor]:
