@@ -23,9 +23,10 @@ declare -A RUNGS=(
   [conv]="short_conv=4"                                          # + fla's short convolution
   [gates]="short_conv=4 gate_half_life_min=10 gate_half_life_max=1000"  # + half-lives 10-1000
   [hybrid]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000"  # attention + GSA
+  [nope]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000 rope=false"  # no RoPE
   [transformer]="short_conv=4"                                   # --model transformer
 )
-order=(${@:-hybrid transformer conv gates base})
+order=(${@:-hybrid nope transformer conv gates base})
 for rung in "${order[@]}"; do
   model=l2world-raw; [ "$rung" = transformer ] && model=transformer
   run=runs/ladder-$rung-s$STEPS
