@@ -32,10 +32,22 @@ def test_cpu_presets_are_sized_within_1_5x_of_l2world():
 
 
 def test_unknown_preset_and_the_off_flag():
-    with pytest.raises(ConfigError, match="valid: cpu, maze-cpu, tiny"):
+    with pytest.raises(ConfigError, match="valid: cpu, maze-cpu, tiny, maze-raw-cpu"):
         bench_world_models(("nope",))
     args = parser().parse_args(["bench", "model", "--no-world-models", "--no-memory",
                                 "--seq-lens", "17", "--tokens-per-batch", "34", "--d-model", "8",
                                 "--heads", "2", "--slots", "2", "--layers", "1", "--repeats", "1",
                                 "--positions", "3", "--decode-steps", "1", "--threads", "1"])
     assert bench_model_from_args(args)["world_models"] == []
+
+
+def test_lever_rows_build_each_recall_lever(monkeypatch):
+    """The maze-raw-cpu rows: L2World with each recall lever and the transformer, on the
+    top-down raw spec (here at T = 12, to stay fast)."""
+    import l2world.bench.world_models as wm
+    monkeypatch.setitem(wm.FAMILIES, "maze-raw-cpu", (("maze-raw-cpu",), "topdown-raw",
+                                                      "l2world-raw", 12))
+    rows = bench_world_models(("maze-raw-cpu",), repeats=1, decode_steps=2)
+    assert [r["model"] for r in rows] == [label for label, _, _ in wm.LEVER_ROWS]
+    assert rows[3]["config"]["mixers"] == "ag" and rows[4]["registered_model"] == "transformer"
+    assert all(r["train_frames_per_s"] > 0 for r in rows)

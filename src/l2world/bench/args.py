@@ -35,6 +35,9 @@ def add_bench_args(parser) -> None:
     add("--positions", type=ints, metavar="P,P", help="model: inference positions (100,10000)")
     add("--decode-steps", type=int, help="model: steps per inference sample (default 32)")
     add("--no-memory", action="store_true", help="model: skip the peak-RSS subprocesses")
+    add("--world-models", type=lambda text: tuple(text.split(",")), metavar="PRESET,PRESET",
+        help="model: world-model rows at these presets (cpu, maze-cpu, maze-raw-cpu: the "
+        "recall levers; default cpu,maze-cpu)")
     add("--no-world-models", action="store_true",
         help="model: skip L2World vs the dreamer / nwm baselines at the CPU presets")
     add("--dataset", metavar="DIR", help="stage2: the dataset to train on (e.g. a latent store)")

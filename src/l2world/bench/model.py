@@ -329,7 +329,7 @@ def bench_model_from_args(args) -> dict:
     """``l2world bench model``: the flags of ``bench.args`` that are set override the defaults."""
     fields = set_flags(args, {**SIZE_FLAGS, **{k: k for k in (
         "seq_lens", "tokens_per_batch", "threads", "max_seconds", "positions", "decode_steps",
-        "device")}})
+        "device", "world_models")}})
     if getattr(args, "no_memory", False):
         fields["memory"] = False
     if getattr(args, "no_world_models", False):

@@ -29,8 +29,20 @@ FAMILIES = {
     "cpu": (("cartpole", "cpu"), "raw", "l2world-raw", 200),
     "maze-cpu": (("maze-cpu",), "latent", "l2world-image", 1000),  # cpu-many-l trajectories
     "tiny": (("cartpole", "tiny"), "raw", "l2world-raw", 20),  # tests
+    # the maze demo's CPU rung (5 x 5 top-down window as raw cells, 1000-step trajectories),
+    # L2World with each recall lever of issue 18 (docs/model.md, "Recall levers")
+    "maze-raw-cpu": (("maze-raw-cpu",), "topdown-raw", "l2world-raw", 1000),
 }
 BASELINES = ("dreamer", "nwm")
+# (row label, registered model, config overrides) per family; the default is L2World and the
+# baselines at the family's presets
+LEVER_ROWS = (("l2world-raw", "l2world-raw", {}),
+              ("+short_conv", "l2world-raw", {"short_conv": 4}),
+              ("+short_conv +half-lives", "l2world-raw",
+               {"short_conv": 4, "gate_half_life_min": 10, "gate_half_life_max": 1000}),
+              ("hybrid ag +short_conv", "l2world-raw", {"mixers": "ag", "short_conv": 4}),
+              ("transformer +short_conv", "transformer", {"short_conv": 4}))
+ROWS = {"maze-raw-cpu": LEVER_ROWS}
 # the maze-cpu pipeline's VAE (train-vae --preset cpu32: Z = 128; docs/results.md)
 MAZE_VAE = VAEConfig(resolution=32, latent_dim=128, channels=(16, 32, 64), blocks_per_stage=1,
                      latent_channels=16)
@@ -39,6 +51,9 @@ MAZE_VAE = VAEConfig(resolution=32, latent_dim=128, channels=(16, 32, 64), block
 def family_spec(kind: str) -> DataSpec:
     if kind == "raw":
         return cartpole_spec()
+    if kind == "topdown-raw":
+        from l2world.data.maze_topdown import topdown_spec
+        return topdown_spec("topdown-raw", 5, 5)
     return DataSpec("latent", "latent_mean", (MAZE_VAE.latent_dim,), "float32", 17,
                     extra={"std_key": "latent_std",
                            "vae": {"path": "", "sha256": "", "config": MAZE_VAE.to_dict()}})
@@ -67,8 +82,9 @@ def _seconds(fn) -> float:
     return time.perf_counter() - start
 
 
-def _runners(name: str, presets, kind: str, T: int, decode_steps: int):
-    cfg = build_run_config(name, presets)
+def _runners(name: str, presets, kind: str, T: int, decode_steps: int, overrides=(),
+             label: str | None = None):
+    cfg = build_run_config(name, presets, dict(overrides))
     spec = family_spec(kind)
     torch.manual_seed(0)
     model = build_model(cfg, spec)
@@ -88,7 +104,7 @@ def _runners(name: str, presets, kind: str, T: int, decode_steps: int):
         for x in steps:
             _, state = model.step(x, state)
 
-    info = {"model": name, "params": parameter_count(model), "batch_size": cfg.optim.batch_size,
+    info = {"model": label or name, "registered_model": name, "params": parameter_count(model), "batch_size": cfg.optim.batch_size,
             "T": T, "segment_len": segment, "config": cfg.to_dict()["model"]}
     return info, train, infer
 
@@ -107,7 +123,9 @@ def bench_world_models(families=tuple(FAMILIES), repeats: int = 3, decode_steps:
     try:
         for fam in families:
             presets, kind, ours, T = FAMILIES[fam]
-            runs = [_runners(n, presets, kind, T, decode_steps) for n in (ours, *BASELINES)]
+            rows_of = ROWS.get(fam, [(n, n, {}) for n in (ours, *BASELINES)])
+            runs = [_runners(n, presets, kind, T, decode_steps, o, label)
+                    for label, n, o in rows_of]
             for _, train, infer in runs:  # warm-up
                 train()
                 infer()

@@ -200,7 +200,7 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
         "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
         "split": spec.split, "l2world_version": __version__, "config": info,
         "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
-        "spec": _spec(view, resolution, window).to_dict(), "shards": shards,
+        "spec": topdown_spec(view, resolution, window).to_dict(), "shards": shards,
         "generation_seconds": round(seconds, 3), "workers": workers,
         "revisits": set_revisits(root, shards, "obs" if view == "topdown-raw" else "frames"),
     })
@@ -224,7 +224,8 @@ def set_revisits(root: Path, shards: list[dict], key: str) -> dict:
     return out
 
 
-def _spec(view: str, resolution: int, window: int = WINDOW) -> DataSpec:
+def topdown_spec(view: str, resolution: int, window: int = WINDOW) -> DataSpec:
+    """The data spec of a top-down set of ``view`` (frames or raw cells)."""
     if view == "topdown":
         return maze_spec(resolution, n_actions=N_ACTIONS)
     d = window * window * 3
