@@ -96,3 +96,17 @@ def test_a_second_generate_into_a_busy_dir_is_refused(tmp_path, capsys):
         os.close(fd)
     assert main(["generate", "cartpole", "--dataset", "1-env", "--out", str(out),
                  "--scale", "0.001", "--no-progress"]) == 0
+
+
+def test_gsa_backend_is_recorded_and_an_unusable_one_refused(tmp_path):
+    import json
+    data, out = tiny_dataset(tmp_path), tmp_path / "run"
+    train(tiny_config(gsa_backend="ours"), data, out, progress=False)
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["run"]["runtime"]["gsa_backend"] == "ours"
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows and all(r["gsa_backend"] == "ours" for r in rows)
+    from l2world.models.ops.gsa import GSABackendError
+    with pytest.raises(GSABackendError, match="needs a CUDA device"):  # fla on this CPU
+        train(tiny_config(gsa_backend="fla"), data, tmp_path / "run-fla", progress=False)
+    assert not (tmp_path / "run-fla").exists()

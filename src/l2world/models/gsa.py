@@ -53,6 +53,7 @@ class GatedSlotAttention(nn.Module):
         self.k_proj = nn.Linear(d_model, d_model, bias=False)
         self.v_proj = nn.Linear(d_model, d_model, bias=False)
         self.conv = ShortConv(3 * d_model, short_conv) if short_conv else None
+        self.backend = "auto"  # the chunk kernel (ops.gsa.BACKENDS); runtime.gsa_backend sets it
         self.f_proj = nn.Linear(d_model, n_heads * n_slots, bias=False)
         self.gate_bias = None  # [H * M], see init_long_memory
         self.norm = nn.RMSNorm(self.head_dim, eps=1e-5)
@@ -130,7 +131,8 @@ class GatedSlotAttention(nn.Module):
         if mode == "chunk":
             # backend "auto": fla's Triton kernel on CUDA when installed, else ours
             o, memory = gsa_chunkwise(q, k, v, s, g, initial_state=memory,
-                                      output_final_state=True, chunk_size=self.chunk_size)
+                                      output_final_state=True, chunk_size=self.chunk_size,
+                                      backend=self.backend)
         else:
             o, memory = gsa_naive(q, k, v, s, g, initial_state=memory, output_final_state=True)
         return self._output(o), self._join(memory, conv_state)

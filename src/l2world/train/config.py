@@ -70,12 +70,15 @@ class RuntimeConfig:
     log_every: int = 25  # steps between metric rows (JSONL, TensorBoard)
     ckpt_every: int = 200  # steps between checkpoints (also saved at the end and on SIGINT/TERM)
     keep_every: int = 0  # also keep a snapshot every N steps (early-stage checkpoints); 0 = off
+    gsa_backend: str = "auto"  # GSA chunk kernel: auto (fla on CUDA when installed), ours, fla
 
     def __post_init__(self):
         _check("runtime", self, {"threads": _NONNEG, "chunk_size": _POS, "log_every": _POS,
                                  "ckpt_every": _POS, "keep_every": _NONNEG,
                                  "autocast": (lambda v: v in ("auto", "bf16", "off"),
-                                              "auto, bf16 or off")})
+                                              "auto, bf16 or off"),
+                                 "gsa_backend": (lambda v: v in ("auto", "ours", "fla"),
+                                                 "auto, ours or fla")})
 
 
 SECTIONS = {"data": DataConfig, "optim": OptimConfig, "runtime": RuntimeConfig}

@@ -153,7 +153,24 @@ def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict
 
 
 def build_model(cfg: RunConfig, spec: DataSpec) -> WorldModel:
-    return get_model(cfg.model_name).build(cfg.model, spec, cfg.runtime.chunk_size)
+    model = get_model(cfg.model_name).build(cfg.model, spec, cfg.runtime.chunk_size)
+    set_gsa_backend(model, cfg.runtime.gsa_backend)
+    return model
+
+
+def set_gsa_backend(model: torch.nn.Module, backend: str) -> None:
+    """Every GSA layer of ``model`` runs its chunk form on ``backend`` (runtime.gsa_backend)."""
+    from l2world.models.gsa import GatedSlotAttention
+    for m in model.modules():
+        if isinstance(m, GatedSlotAttention):
+            m.backend = backend
+
+
+def gsa_backend_of(cfg: RunConfig, device) -> str:
+    """The chunk kernel this run's GSA layers use on ``device`` ("ours" or "fla"); a one-line
+    error where runtime.gsa_backend asks for one that cannot run there."""
+    from l2world.models.ops.gsa import resolve_backend
+    return resolve_backend(cfg.runtime.gsa_backend, device)
 
 
 def read_checkpoint_file(path: Path) -> dict:

@@ -24,9 +24,9 @@ from l2world.train import distributed as dist
 from l2world.train.config import OptimConfig, RunConfig
 from l2world.train.data import BatchLoader, to_tensors
 from l2world import locks
-from l2world.train.run import (RunError, StopFlag, build_model, init_from, load_checkpoint,
-                               prepare_run, resolve_device, restore_torch_rng, save_atomic,
-                               torch_rng_states)
+from l2world.train.run import (RunError, StopFlag, build_model, gsa_backend_of, init_from,
+                               load_checkpoint, prepare_run, resolve_device, restore_torch_rng,
+                               save_atomic, torch_rng_states)
 
 
 def lr_at(cfg: OptimConfig, step: int, total: int) -> float:
@@ -94,6 +94,7 @@ def train(cfg: RunConfig, dataset: str | Path, out: str | Path, progress: bool =
     if opt_cfg.batch_size % ctx.world_size:
         raise RunError(f"optim.batch_size={opt_cfg.batch_size} is not divisible by the "
                        f"{ctx.world_size} ranks")
+    gsa_backend_of(cfg, ctx.device or resolve_device(cfg.runtime.device))
     if ctx.is_main:
         with locks.new_dir_removed_on_error(out):
             locks.acquire(out, "run")
@@ -111,6 +112,7 @@ def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step
     if cfg.runtime.threads > 0:
         torch.set_num_threads(cfg.runtime.threads)
     device = ctx.device or resolve_device(cfg.runtime.device)
+    backend = gsa_backend_of(cfg, device)  # recorded in every metrics row
     torch.manual_seed(cfg.optim.seed)
     model = build_model(cfg, spec)
     total = total_steps(opt_cfg, len(ds))
@@ -185,7 +187,7 @@ def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step
                        "grad_norm": float(grad_norm), "epoch": loader.epoch_of(step),
                        "tokens_per_s": acc["tokens"] / max(now - t_last, 1e-9),
                        "data_s": acc["data_s"] / acc["n"], "step_s": acc["step_s"] / acc["n"],
-                       **logs, "time": time.time()}
+                       **logs, "gsa_backend": backend, "time": time.time()}
                 t_last, acc = now, {"tokens": 0, "data_s": 0.0, "step_s": 0.0, "n": 0}
                 log.write(json.dumps(row) + "\n")
                 log.flush()
