@@ -24,9 +24,10 @@ declare -A RUNGS=(
   [gates]="short_conv=4 gate_half_life_min=10 gate_half_life_max=1000"  # + half-lives 10-1000
   [hybrid]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000"  # attention + GSA
   [nope]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000 rope=false"  # no RoPE
+  [lookup]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000 rope=false lookup_init=true"  # + lookup init
   [transformer]="short_conv=4"                                   # --model transformer
 )
-order=(${@:-hybrid nope transformer conv gates base})
+order=(${@:-hybrid lookup nope transformer conv gates base})
 for rung in "${order[@]}"; do
   model=l2world-raw; [ "$rung" = transformer ] && model=transformer
   run=runs/ladder-$rung-s$STEPS

@@ -145,3 +145,15 @@ def test_world_model_configs_carry_the_levers():
     assert TransformerConfig(n_layers=3).sequence_config().pattern == "aaa"
     with pytest.raises(ModelError, match="together"):
         WorldModelConfig(gate_half_life_min=10)
+
+
+def test_lookup_init_finds_the_step_after_an_earlier_visit():
+    """With lookup_init the attention reads, for a repeated (token), the step that followed
+    its earlier occurrence: the key of step j carries step j-1."""
+    torch.manual_seed(0)
+    att = CausalSelfAttention(32, 1, use_rope=False, short_conv=4).double()
+    att.init_lookup(std=0.6)
+    x = torch.nn.functional.layer_norm(torch.randn(1, 40, 32, dtype=torch.float64), (32,))
+    x[0, 35] = x[0, 10]  # step 35 repeats step 10: the lookup should read step 11
+    p = att.attention_probs(x)[0, 0]
+    assert p[35].argmax() == 11 and p[35, 11] > 0.5

@@ -78,6 +78,39 @@ class CausalSelfAttention(nn.Module):
         self.conv = ShortConv(3 * d_model, short_conv) if short_conv else None
         self.o_proj = nn.Linear(d_model, d_model, bias=False)
 
+    @torch.no_grad()
+    def init_lookup(self, std: float = 0.15) -> None:
+        """Start as a content lookup of the previous step (``lookup_init``): W_k = W_q (both
+        N(0, std^2), large enough that an exact match stands out in the softmax at once), and
+        with the short convolution, q and v read the current step and k the previous one, so
+        the query (o_t, a_t) finds the keys j with (o_{j-1}, a_{j-1}) like it and reads o_j,
+        what followed the earlier visit. Training is free to undo any of it."""
+        D = self.n_heads * self.head_dim
+        w = self.qkv.weight  # [3D, D]: q, k, v rows
+        nn.init.normal_(w[:D], std=std)
+        w[D:2 * D].copy_(w[:D])
+        if self.conv is not None:
+            kernel = self.conv.conv.weight  # [3D, 1, K]: y_t = sum_i w[K-1-i] x_{t-i}
+            kernel.zero_()
+            kernel[:D, 0, -1] = 1.0
+            kernel[D:2 * D, 0, -2] = 1.0
+            kernel[2 * D:, 0, -1] = 1.0
+
+    @torch.no_grad()
+    def attention_probs(self, x: torch.Tensor) -> torch.Tensor:
+        """x [B, T, D] (the layer's input) -> the attention weights [B, H, T, T] of a pass from
+        a fresh state (diagnostics: ``benchmark/maze_attention_probe.py``)."""
+        B, T, _ = x.shape
+        qkv = self.qkv(x)
+        if self.conv is not None:
+            qkv, _ = self.conv(qkv, None)
+        q, k, _ = qkv.view(B, T, 3, self.n_heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        if self.use_rope:
+            q, k = rope(q, 0), rope(k, 0)
+        logits = q @ k.mT / self.head_dim ** 0.5
+        causal = torch.ones(T, T, dtype=torch.bool, device=x.device).tril()
+        return logits.masked_fill(~causal, float("-inf")).softmax(-1)
+
     def init_state(self, batch_size: int, device=None, dtype=torch.float32):
         H, d = self.n_heads, self.head_dim
         empty = torch.zeros(batch_size, H, 0, d, device=device, dtype=dtype)

@@ -40,6 +40,7 @@ class SequenceConfig:
     short_conv: int = 0  # kernel of the causal depthwise conv on q, k, v (fla: 4); 0 = off
     gate_half_lives: tuple[float, float] | None = None  # GSA slots' initial half-life range
     rope: bool = True  # RoPE in the attention layers
+    lookup_init: bool = False  # attention layers start as a lookup of the previous step
 
     def __post_init__(self):
         pattern = self.mixers or "g" * self.n_layers
@@ -63,6 +64,7 @@ def lever_options(cfg) -> dict:
         raise ModelError("model.gate_half_life_min and model.gate_half_life_max are set "
                          "together (both > 0) or not at all")
     return dict(mixers=cfg.mixers, short_conv=cfg.short_conv, rope=cfg.rope,
+                lookup_init=cfg.lookup_init,
                 gate_half_lives=(lo, hi) if lo > 0 else None)
 
 
@@ -117,6 +119,8 @@ class SequenceModel(nn.Module):
         for block in self.blocks:
             for out in (block.mixer.o_proj, block.mlp[-1]):
                 nn.init.normal_(out.weight, std=0.02 / math.sqrt(2 * config.n_layers))
+            if isinstance(block.mixer, CausalSelfAttention) and config.lookup_init:
+                block.mixer.init_lookup()
             if not isinstance(block.mixer, GatedSlotAttention):
                 continue
             if config.long_memory_heads:

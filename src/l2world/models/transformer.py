@@ -23,6 +23,7 @@ class TransformerConfig:
     n_heads: int = 4  # head size D // H
     short_conv: int = 0  # causal depthwise conv kernel on q, k, v (0: off)
     rope: bool = True  # rotary position embedding (False: no positions, NoPE)
+    lookup_init: bool = False  # start as a lookup of the previous step (models.attention)
 
     def __post_init__(self):
         for k in ("d_model", "n_layers", "n_heads"):
@@ -36,7 +37,8 @@ class TransformerConfig:
     def sequence_config(self, chunk_size: int = 16) -> SequenceConfig:
         return SequenceConfig(d_model=self.d_model, n_layers=self.n_layers, n_heads=self.n_heads,
                               mixers="a" * self.n_layers, short_conv=self.short_conv,
-                              rope=self.rope, chunk_size=chunk_size)
+                              rope=self.rope, lookup_init=self.lookup_init,
+                              chunk_size=chunk_size)
 
 
 @register("transformer")

@@ -46,6 +46,7 @@ class WorldModelConfig:
     gate_half_life_min: float = 0.0  # > 0: GSA slots start at half-lives spread from this ...
     gate_half_life_max: float = 0.0  # ... to this many steps (log-uniform per head)
     rope: bool = True  # RoPE in the attention layers
+    lookup_init: bool = False  # attention layers start as a lookup of the previous step
 
     def __post_init__(self):
         _positive(self, "d_model", "n_layers", "n_heads", "n_slots")
