@@ -71,6 +71,12 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     assert "paper&#x27;s expectation" in html or "paper's expectation" in html
     assert "<img" in html and re.search(r"shuffle", html, re.I)
     assert 'id="strips"' in html and "memory-map" in html
+    # as a user reads it: the findings first, the headline figure next, the files folded
+    assert re.findall(r"<h2[^>]*>(.*?)</h2>", html)[:2] == [
+        "The paper's maze findings at this budget", "Prediction error vs context"]
+    assert re.search(r"<details>\s*<summary>Built from \d+ result files", html)
+    assert "| evaluation set | seen-few | the few set's mazes |" in md
+    assert "| unseen | custom-" in md and "| dreamer-many |" in md  # sets by role, runs by name
     assert "done; report:" in capsys.readouterr().out
 
 

@@ -120,4 +120,4 @@ def test_report_section_states_what_is_not_shown_beside_the_controls(tmp_path):
     write_roles(tmp_path, {**ROLES, "note": "Run the paper plan on a GPU."})
     md = "\n".join(findings_section(res, [tmp_path], "mse", []))
     assert "do not show the paper's finding" in md and "Run the paper plan on a GPU." in md
-    assert "| many | eval-unseen-x | 100 |" in md  # the horizon control beside the findings
+    assert "| many | unseen | 100 |" in md  # the horizon control beside the findings, by role

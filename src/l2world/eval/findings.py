@@ -286,16 +286,21 @@ def findings_markdown(rows: list[dict], roles: dict, metric: str) -> list[str]:
                            "the one to run on a GPU.")]
     else:
         md += ["Every check shows the paper's direction at this budget."]
-    md += ["", "The controls beside them: copy-last (the dotted line of the curves above) and "
-           "the horizon control of every run (the model with its full context against the "
-           "same model restarted w steps back; gain > 0: the full context is better):", "",
+    md += ["", "The controls beside them: copy-last (the dotted line of the error-vs-context "
+           "figure) and the horizon control of every run (the model with its full context "
+           "against the same model restarted w steps back; gain > 0: the full context is "
+           "better), folded below.", "",
+           # folded: a row per run, set and w would push the headline figure off the screen
+           '<details markdown="1"><summary>The horizon control of every run</summary>', "",
            "| run | set | w | full | restarted | gain of the full context |",
            "|---|---|---|---|---|---|"]
     sign = 1.0 if metric in HIGHER_IS_BETTER else -1.0
+    set_role = {name: role for role, name in roles.get("eval_sets", {}).items()}
     for r in roles.get("_horizon", []):
-        md.append(f"| {r['model']} | {r['dataset']} | {r['w']} | {r['full']:.4g} | "
-                  f"{r['restarted']:.4g} | {sign * r['mean']:+.3g} ± {r['ci']:.2g} |")
-    return md + [""]
+        md.append(f"| {r['model']} | {set_role.get(r['dataset'], r['dataset'])} | {r['w']} | "
+                  f"{r['full']:.4g} | {r['restarted']:.4g} | "
+                  f"{sign * r['mean']:+.3g} ± {r['ci']:.2g} |")
+    return md + ["", "</details>", ""]
 
 
 def findings_section(res: dict, results, metric: str, shuffles: list[dict]) -> list[str]:

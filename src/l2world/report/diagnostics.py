@@ -17,6 +17,8 @@ import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from l2world.data.format import read_json  # noqa: E402
+from l2world.eval.findings import read_roles  # noqa: E402
+from l2world.report.labels import labels_of, wrap_title  # noqa: E402
 
 KINDS = ("shuffle", "horizon", "checkpoints", "predictive-coding", "memory-map", "bme")
 TITLES = {"shuffle": "context shuffling", "horizon": "how far back the model reads",
@@ -107,7 +109,8 @@ def _loss_panels(results, path: Path, curves, xlabel: str, ylabel: str, title: s
             for label, x, mean, ci in curves(r):
                 _band(ax, x, mean, ci, label=f"{_label(r)} {label}")
         ax.axhline(0, color="k", lw=0.8)
-        ax.set(xscale="log", xlabel=xlabel, title=ds, ylabel=f"{rs[0]['metric']} {ylabel}")
+        ax.set(xscale="log", xlabel=xlabel, title=wrap_title(ds),
+               ylabel=f"{rs[0]['metric']} {ylabel}")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(f"{title} (mean, 95% CI over envs)")
@@ -315,8 +318,11 @@ def sections(results, out: Path) -> list[str]:
     """Markdown: one section per diagnostic kind found in the results directories (figures
     drawn into out); [] when there are none."""
     found: dict[str, list] = {}
+    labels = labels_of(read_roles(results))  # the maze demo's sets by role
     for f in find_results(results):
         r = read_json(f)
+        if "dataset" in r:
+            r["dataset"] = labels.set(r["dataset"])
         if r.get("diagnostic") in KINDS:
             found.setdefault(r["diagnostic"], []).append(r)
     if not found:

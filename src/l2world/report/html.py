@@ -214,7 +214,7 @@ def strips_section(paths) -> str:
 def write_html(out: Path, md_text: str, results, files) -> Path:
     """``out/report.html`` from the Markdown report (its figures from ``out``), the strips in
     the ``results`` directories and the runs behind ``files``."""
-    body = markdown.markdown(md_text, extensions=["tables", "toc"])
+    body = markdown.markdown(md_text, extensions=["tables", "toc", "md_in_html"])
     body = _embed_images(body, out)
     title = re.search(r"<h1[^>]*>(.*?)</h1>", body)
     page = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',

@@ -4,6 +4,7 @@ whose ``l2world diagnose`` results lie in the results directories (``report/diag
 
 from __future__ import annotations
 
+import html
 import json
 
 from pathlib import Path
@@ -21,8 +22,9 @@ from l2world.eval.results import read_results, result_files  # noqa: E402
 from l2world.report.tables import paper_tables, recall_tag_section  # noqa: E402
 from l2world.report.html import write_html  # noqa: E402
 from l2world.data.format import read_json  # noqa: E402
-from l2world.eval.findings import findings_section  # noqa: E402
+from l2world.eval.findings import findings_section, read_roles  # noqa: E402
 from l2world.report.diagnostics import find_results  # noqa: E402
+from l2world.report.labels import Labels, labels_of, wrap_title  # noqa: E402
 from l2world.report.diagnostics import sections as diagnostic_sections  # noqa: E402
 
 DATASET_ORDER = ["eval-seen-4envs", "eval-scope1", "eval-scope2"]
@@ -93,16 +95,17 @@ def _series(curves) -> str:
     return "train_set" if all(len(m) == 1 for m in per_set.values()) else "model"
 
 
-def _panel_title(ds: str, curves) -> str:
-    """The dataset's title, or its name with whether its envs were seen in training."""
-    if ds in TITLES:
-        return TITLES[ds]
+def _panel_title(ds: str, curves, labels: Labels = Labels()) -> str:
+    """The dataset's title or role, or its name with whether its envs were seen in training
+    (wrapped: long set names would run into the next panel's title)."""
+    if ds in TITLES or labels.set_title(ds):
+        return TITLES.get(ds) or labels.set_title(ds)
     seen = [c.get("seen_fraction") for c in curves if c["dataset"] == ds]
     seen = [f for f in seen if f is not None]
     if not seen:
-        return ds
+        return wrap_title(ds)
     f = float(np.mean(seen))
-    return f"{ds} ({'seen' if f == 1 else 'unseen' if f == 0 else f'{f:.0%} seen'})"
+    return wrap_title(f"{ds} ({'seen' if f == 1 else 'unseen' if f == 0 else f'{f:.0%} seen'})")
 
 
 def _plain_log_ticks(ax, t) -> None:
@@ -116,21 +119,26 @@ def _plain_log_ticks(ax, t) -> None:
 
 def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
                           title: str | None = None, ylabel: str | None = None,
-                          data_refs=None) -> None:
+                          data_refs=None, labels: Labels = Labels()) -> None:
     """Curves of ``metric`` vs T per dataset panel; ``refs`` {label: (curves, line style)} are
     drawn in the colour of their model, thinner, with their own line style; ``data_refs``
     {label: (curves, line style, grey)} once per panel (the first model's curve: they are the
-    same for every model)."""
-    datasets = _ordered([c["dataset"] for c in curves], DATASET_ORDER)
+    same for every model). ``labels``: runs and sets by role (the maze demo), the set names
+    under the panels."""
+    datasets = labels.order(_ordered([c["dataset"] for c in curves], DATASET_ORDER), "sets")
     by = _series(curves)
     models = _ordered([c[by] for c in curves], TRAIN_ORDER)
+    if labels.runs:  # the roles' order (many, few, short), whatever the colours follow
+        runs = labels.order([c["model"] for c in curves], "runs")
+        models.sort(key=lambda m: min(runs.index(c["model"]) for c in curves if c[by] == m))
     col = _colours(models)
     sets = _ordered([c["train_set"] for c in curves], TRAIN_ORDER)
     ls = {t: LINESTYLES[i % len(LINESTYLES)] if by == "model" else "-"
           for i, t in enumerate(sets)}
     # one panel gets room for the suptitle and the axis label
+    # constrained: titles, the legend outside and the set names below all get their room
     fig, axes = plt.subplots(1, len(datasets), figsize=(max(4.6 * len(datasets), 7.5), 3.8),
-                             sharey=True, squeeze=False)
+                             sharey=True, squeeze=False, layout="constrained")
     refs = refs or {}
     data_refs = data_refs or {}
     means = np.concatenate([c["mean"] for c in curves]
@@ -145,13 +153,15 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
                         key=lambda c: models.index(c[by])):
             lo = np.clip(c["mean"] - c["ci"], 1e-12, None)
             ax.plot(c["T"], c["mean"], marker="o", ms=3, color=col[c[by]],
-                    ls=ls[c["train_set"]], label=f"{c['train_set']} ({c['model']})")
+                    ls=ls[c["train_set"]], label=f"{labels.run(c['model'])} ({c['train_set']})"
+                    if labels.runs else f"{c['train_set']} ({c['model']})")
             ax.fill_between(c["T"], lo if log_y else c["mean"] - c["ci"], c["mean"] + c["ci"],
                             color=col[c[by]], alpha=0.2)
         for label, (ref_curves, style) in refs.items():
-            for c in (c for c in ref_curves if c["dataset"] == ds and c[by] in col):
+            for c in sorted((c for c in ref_curves if c["dataset"] == ds and c[by] in col),
+                            key=lambda c: models.index(c[by])):
                 ax.plot(c["T"], c["mean"], color=col[c[by]], ls=style, lw=1, alpha=0.8,
-                        label=f"{label} ({c['model']})")
+                        label=f"{label} ({labels.run(c['model'])})")
         for label, (ref_curves, style, grey) in data_refs.items():
             c = next((c for c in ref_curves if c["dataset"] == ds), None)
             if c is not None:
@@ -160,7 +170,7 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
         # would otherwise squash the curves
         ax.set(xscale="log", yscale="log" if log_y else "linear", xlabel="context length T",
                ylim=ylim,
-               title=_panel_title(ds, curves))
+               title=_panel_title(ds, curves, labels))
         ax.grid(True, which="both", alpha=0.3)
         _plain_log_ticks(ax, np.concatenate([c["T"] for c in curves if c["dataset"] == ds]))
     label = ylabel or METRICS.get(metric, metric)
@@ -171,10 +181,11 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
     for ax in axes[0]:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             seen.setdefault(lab, h)
-    axes[0][-1].legend(list(seen.values()), list(seen), title="training set (model)",
-                       fontsize=8, **outside)
+    axes[0][-1].legend(list(seen.values()), list(seen), fontsize=8, **outside,
+                       title="run (training set)" if labels.runs else "training set (model)")
     fig.suptitle(title or f"Prediction error ({metric}) vs context (mean, 95% CI over envs)")
-    fig.tight_layout()
+    if labels.sets_line(datasets):
+        fig.supxlabel("sets: " + labels.sets_line(datasets), fontsize=8, color="0.3")
     fig.savefig(path, dpi=130)
     plt.close(fig)
 
@@ -209,11 +220,16 @@ def _fmt(mean, ci):
     return f"{mean:.3g} ± {ci:.2g}"
 
 
-def table(res, metric: str = "mse") -> str:
+def table(res, metric: str = "mse", labels: Labels = Labels()) -> str:
+    """Mean ± CI per (dataset, training set, model) and range of T; runs and sets by role
+    where ``labels`` has them."""
     ranges = ([(0, 0)] if (res["t"][res["metric"] == metric] == 0).any() else []) + RANGES
     cells = {r: error_in_range(res, *r, metric) for r in ranges}
+    sets, runs = list(labels.sets), list(labels.runs)
     keys = sorted({k for c in cells.values() for k in c},
-                  key=lambda k: (k[2] not in DATASET_ORDER,
+                  key=lambda k: (sets.index(k[2]) if k[2] in sets else len(sets),
+                                 runs.index(k[0]) if k[0] in runs else len(runs),
+                                 k[2] not in DATASET_ORDER,
                                  DATASET_ORDER.index(k[2]) if k[2] in DATASET_ORDER else k[2],
                                  TRAIN_ORDER.index(k[1]) if k[1] in TRAIN_ORDER else 99,
                                  k[1], k[0]))
@@ -221,7 +237,8 @@ def table(res, metric: str = "mse") -> str:
         f"T={a}" if a == b else (f"T={a}-{b}" if b < 10**9 else f"T>={a}") for a, b in ranges]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for k in keys:
-        row = [k[2], k[1], k[0]] + [_fmt(*cells[r][k][:2]) if k in cells[r] else "" for r in ranges]
+        row = [labels.set(k[2]), k[1], labels.run(k[0])] + [
+            _fmt(*cells[r][k][:2]) if k in cells[r] else "" for r in ranges]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -245,7 +262,7 @@ def horizons(res: dict, metric: str) -> list[int]:
     return sorted({int(k) for k in np.unique(res["k"][res["metric"] == metric]) if k > 1})
 
 
-def k_step_figures(res: dict, out: Path, metric: str) -> list[str]:
+def k_step_figures(res: dict, out: Path, metric: str, labels: Labels = Labels()) -> list[str]:
     """One figure per horizon k > 1 (seen and unseen panels, as the one-step figure) and its
     Markdown; the references that were rolled out too are drawn with it."""
     ks = horizons(res, metric)
@@ -265,12 +282,22 @@ def k_step_figures(res: dict, out: Path, metric: str) -> list[str]:
         name = f"error_vs_context_k{k}.png"
         plot_error_vs_context(error_vs_context(res, metric=metric, k=k), out / name, metric,
                               refs, title=f"{k}-step prediction ({metric}) vs context "
-                              "(mean, 95% CI over envs)", ylabel=K_METRICS.get(metric))
+                              "(mean, 95% CI over envs)", ylabel=K_METRICS.get(metric),
+                              labels=labels)
         figures.append(f"![k = {k}]({name})")
     return md + [" ".join(figures), ""]  # one paragraph: side by side where there is room
 
 
 BASELINES = ("dreamer", "nwm")
+
+
+def built_from(files) -> list[str]:
+    """Markdown: the results files, folded (a page of absolute paths would open the report)."""
+    dirs = list(dict.fromkeys(str(Path(f).parent) for f in files))
+    where = f" in <code>{html.escape(dirs[0])}</code>" if len(dirs) == 1 else ""
+    return [f'<details markdown="1"><summary>Built from {len(files)} result '
+            f'file{"s" * (len(files) != 1)}{where}</summary>', "",
+            *(f"- `{f}`" for f in files), "", "</details>", ""]
 
 
 def model_names_of(files) -> set[str]:
@@ -309,25 +336,34 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
     data_refs = {label: (error_vs_context(res, metric=m), style, grey)
                  for m, (label, style, grey) in DATA_REFERENCES.get(metric, {}).items()
                  if m in present}
+    labels = labels_of(read_roles(results))
     plot_error_vs_context(curves, out / "error_vs_context.png", metric, refs,
-                          data_refs=data_refs)
+                          data_refs=data_refs, labels=labels)
     what = ("One-step prediction error of o_{T+1} (MSE in normalised units, docs/metrics.md) "
             "after a context of T steps" if metric == "mse" else
             f"Prediction quality ({METRICS.get(metric, metric)}) after a context of T steps")
-    md = ["# l2world report: prediction error vs context", "",
-          "Built from: " + ", ".join(f"`{f}`" for f in files), "",
-          f"{what}; mean ± 95% CI over environments.", "",
-          "![error vs context](error_vs_context.png)", "", table(res, metric), ""]
-    md += baseline_note(model_names_of(files))
-    md += findings_section(res, results, metric, [
+    # the maze demo's findings open the page, the headline figure right after them
+    findings = findings_section(res, results, metric, [
         r for r in map(read_json, find_results(results)) if r.get("diagnostic") == "shuffle"])
-    for m, (label, *_) in {**REFERENCES.get(metric, {}),
-                           **DATA_REFERENCES.get(metric, {})}.items():
-        if m in present:
-            md += [f"Reference: {label} (`{m}`)", "", table(res, m), ""]
+    md = ["# l2world report: prediction error vs context", "", *findings]
+    md += ["## Prediction error vs context", ""] if findings else []
+    md += [f"{what}; mean ± 95% CI over environments.", "",
+           "![error vs context](error_vs_context.png)", "",
+           *labels.legend({c["model"]: c["train_set"] for c in curves}),
+           table(res, metric, labels), "", *built_from(files)]
+    md += baseline_note(model_names_of(files))
+    shown = {m: label for m, (label, *_) in {**REFERENCES.get(metric, {}),
+                                            **DATA_REFERENCES.get(metric, {})}.items()
+             if m in present}
+    if shown:  # the same table again per reference: folded, a click away
+        md += [f'<details markdown="1"><summary>The same table for the references: '
+               f'{", ".join(shown.values())}</summary>', ""]
+        for m, label in shown.items():
+            md += [f"Reference: {label} (`{m}`)", "", table(res, m, labels), ""]
+        md += ["</details>", ""]
     md += recall_tag_section(res, metric)
     md += paper_tables(res, metric)
-    md += k_step_figures(res, out, metric)
+    md += k_step_figures(res, out, metric, labels)
     if metric == "mse" and (res["metric"] == "bme").any():  # cart-pole: the simulator's BME
         pairs = bme_pairs(res)
         plot_bme(pairs, out / "bme.png")
