@@ -110,3 +110,20 @@ def test_gsa_backend_is_recorded_and_an_unusable_one_refused(tmp_path):
     with pytest.raises(GSABackendError, match="needs a CUDA device"):  # fla on this CPU
         train(tiny_config(gsa_backend="fla"), data, tmp_path / "run-fla", progress=False)
     assert not (tmp_path / "run-fla").exists()
+
+
+def test_a_checkpoint_from_before_a_new_model_option_still_loads(tmp_path):
+    """A model option added later (here: the recall levers' lookup_init) with its default
+    keeps old checkpoints loading; another value is still refused."""
+    import torch
+    from l2world.train.run import load_run
+    data, run = tiny_dataset(tmp_path), tmp_path / "run"
+    train(tiny_config(), data, run, progress=False)
+    ckpt = torch.load(run / "ckpt.pt", weights_only=False)
+    del ckpt["model_config"]["lookup_init"]  # as saved before the option existed
+    torch.save(ckpt, run / "old.pt")
+    load_run(run, run / "old.pt")
+    ckpt["model_config"]["n_slots"] += 1
+    torch.save(ckpt, run / "other.pt")
+    with pytest.raises(RunError, match="another model config"):
+        load_run(run, run / "other.pt")

@@ -8,6 +8,7 @@ evaluation, plus the cart-pole env table), ``ckpt.pt`` (latest checkpoint, writt
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import signal
@@ -186,13 +187,25 @@ def read_checkpoint_file(path: Path) -> dict:
     return ckpt
 
 
+def _with_defaults(saved: dict | None, model: WorldModel) -> dict | None:
+    """A checkpoint's model config with the fields added to the model's Config since it was
+    saved filled in with their defaults (a new option, off by default, keeps old runs loading)."""
+    if saved is None:
+        return None
+    try:
+        return dataclasses.asdict(type(model.cfg)(**saved))
+    except (TypeError, ValueError):  # a field that no longer exists, or a refused value
+        return saved
+
+
 def load_checkpoint(path: Path, model: WorldModel) -> dict:
     ckpt = read_checkpoint_file(path)
     if ckpt.get("model_name", model.name) != model.name:
         raise RunError(f"{path}: checkpoint of model {ckpt.get('model_name')!r}, not {model.name!r}")
-    if ckpt.get("model_config") != model.config_dict():
+    saved = _with_defaults(ckpt.get("model_config"), model)
+    if saved != model.config_dict():
         raise RunError(f"{path}: checkpoint of another model config "
-                       f"({diff(ckpt.get('model_config') or {}, model.config_dict())})")
+                       f"({diff(saved or {}, model.config_dict())})")
     model.load_state_dict(ckpt["model"])
     return ckpt
 
