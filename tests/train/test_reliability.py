@@ -127,3 +127,16 @@ def test_a_checkpoint_from_before_a_new_model_option_still_loads(tmp_path):
     torch.save(ckpt, run / "other.pt")
     with pytest.raises(RunError, match="another model config"):
         load_run(run, run / "other.pt")
+
+
+def test_a_run_from_before_a_new_model_option_resumes(tmp_path):
+    import json
+    data, run = tiny_dataset(tmp_path), tmp_path / "run"
+    train(tiny_config(), data, run, progress=False)
+    path = run / "config.json"
+    meta = json.loads(path.read_text())
+    del meta["run"]["model"]["lookup_init"]  # as written before the option existed
+    path.write_text(json.dumps(meta))
+    train(tiny_config(), data, run, progress=False)  # resumes, not refused
+    with pytest.raises(RunError, match="different config"):
+        train(tiny_config(n_slots=3), data, run, progress=False)

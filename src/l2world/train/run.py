@@ -119,6 +119,15 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def _model_with_defaults(run: dict) -> dict:
+    """A run's saved model section with fields added to its Config since then at their
+    defaults (so a new option, off by default, does not make old runs "a different config")."""
+    try:
+        return dataclasses.asdict(get_model(run["model_name"]).Config(**run["model"]))
+    except (TypeError, ValueError, L2WorldError):
+        return run["model"]
+
+
 def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict:
     """Create the run dir, or check that an existing one is this same run (then it resumes)."""
     meta = {"l2world_version": __version__, "run": cfg.to_dict(),
@@ -133,7 +142,8 @@ def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict
         if "run" not in old:
             raise RunError(f"{out}: a run of an older l2world version (no sectioned config); "
                            "train into a new --out")
-        changes = {k: v for k, v in diff(_flat(old["run"]), _flat(meta["run"])).items()
+        before = {**old["run"], "model": _model_with_defaults(old["run"])}
+        changes = {k: v for k, v in diff(_flat(before), _flat(meta["run"])).items()
                    if k not in RUNTIME_KEYS}
         changes.update({f"dataset.{k}": v for k, v in
                         diff(old.get("dataset", {}), meta["dataset"]).items() if k != "path"})
