@@ -57,7 +57,8 @@ def test_report_numbers_are_recomputed_from_the_results_files(demo_out):
     md = (demo_out / "report" / "report.md").read_text()
     files = sorted((demo_out / "results").glob("*.parquet"))
     assert files == sorted(results_file(demo_out, m, d) for m in TRAIN_SETS for d in EVAL_SETS)
-    built_from = re.findall(r"`([^`]+\.parquet)`", md.split("\n\n")[1])
+    folded = md.split("<summary>Built from", 1)[1].split("</details>", 1)[0]
+    built_from = re.findall(r"`([^`]+\.parquet)`", folded)
     assert sorted(built_from) == [str(f) for f in files]
     table = report_table(md)
     assert set(table) == {(d, m) for m in TRAIN_SETS for d in EVAL_SETS}

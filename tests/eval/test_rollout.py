@@ -49,7 +49,8 @@ def _image():
 
 
 def _baseline(name):
-    """A baseline (models.dreamer, models.nwm) on the raw cart-pole inputs of `_raw`."""
+    """A baseline (models.dreamer, models.nwm, models.transformer) on the raw cart-pole inputs
+    of `_raw`."""
     def make():
         _, x = _raw()
         torch.manual_seed(0)
@@ -58,7 +59,7 @@ def _baseline(name):
 
 
 MODELS = {"l2world-raw": _raw, "l2world-image": _image, "dreamer": _baseline("dreamer"),
-          "nwm": _baseline("nwm")}
+          "nwm": _baseline("nwm"), "transformer": _baseline("transformer")}
 
 
 def test_every_registered_model_is_covered():
