@@ -7,6 +7,7 @@ import json
 import sys
 
 from l2world import __version__
+from l2world.cli_help import model_names_help
 
 
 # generate flags that belong to some families only: {flag: families that take it}
@@ -61,15 +62,6 @@ def _generate_family(a):
     path = generate_cartpole(a.dataset, a.out, a.scale, a.seed, a.workers,
                              progress=not a.no_progress)
     print(f"dataset ready: {path}")
-
-
-class _ModelNames(str):
-    """A help text naming the registered models, filled in only when help is shown (listing
-    them imports the models, which ``l2world --help`` should not pay for)."""
-
-    def __mod__(self, params):
-        from l2world.models.base import model_names
-        return str.__mod__(self.format(names=", ".join(model_names())), params)
 
 
 def _presets(items) -> list[str]:
@@ -155,7 +147,7 @@ def _bench(a):
 
 def parser() -> argparse.ArgumentParser:
     from l2world.data.cartpole import SETS
-    from l2world.data.maze import SETS as MAZE_SETS
+    from l2world.data.maze_sets import SETS as MAZE_SETS
     from l2world.train.config import PRESETS
     p = argparse.ArgumentParser(prog="l2world", description=__doc__)
     p.add_argument("--version", action="version", version=f"l2world {__version__}")
@@ -201,7 +193,7 @@ def parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a world model on a dataset")
     t.add_argument("--dataset", required=True, metavar="DIR")
     t.add_argument("--out", required=True, metavar="RUN", help="run directory (resumes if it exists)")
-    t.add_argument("--model", help=_ModelNames("registered world model: {names} (default: "
+    t.add_argument("--model", help=model_names_help("registered world model: {} (default: "
                    "chosen from the dataset's observation kind: raw -> l2world-raw, latent -> "
                    "l2world-image)"))
     t.add_argument("--preset", nargs="+", default=None,

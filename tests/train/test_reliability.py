@@ -140,3 +140,12 @@ def test_a_run_from_before_a_new_model_option_resumes(tmp_path):
     train(tiny_config(), data, run, progress=False)  # resumes, not refused
     with pytest.raises(RunError, match="different config"):
         train(tiny_config(n_slots=3), data, run, progress=False)
+
+
+def test_the_parser_imports_neither_torch_nor_numba():
+    """`l2world --help` (and building the parser for any command) stays fast: the modules that
+    pull in torch or numba are imported by the commands that run, not by the parser."""
+    code = ("import sys, l2world.cli; l2world.cli.parser(); "
+            "print(sorted(m for m in ('torch', 'numba') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "[]"

@@ -26,12 +26,16 @@ def _mode(a: argparse.Namespace) -> None:
 
 def add_mode_parser(theory_subparsers) -> argparse.ArgumentParser:
     """Add ``mode`` to the subparsers of ``l2world theory``."""
-    from l2world.theory.mode import PRESETS
+    from l2world.cli_help import LazyHelp
+
+    def presets():
+        from l2world.theory.mode import PRESETS
+        return ", ".join(PRESETS)
     p = theory_subparsers.add_parser(
         "mode", help="train GSA world models on few/many envs and diagnose ER vs EL mode")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output: runs/, results/*.csv.gz, mode.json, mode.png, report.md")
-    p.add_argument("--preset", default="cpu", help=f"one of {', '.join(PRESETS)}")
+    p.add_argument("--preset", default="cpu", help=LazyHelp("one of {}", presets))
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override ModeConfig fields, e.g. steps=2000 env_counts=[4,64,1024]")
     p.add_argument("--seeds", type=int, metavar="N",

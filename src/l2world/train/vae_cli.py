@@ -18,13 +18,17 @@ def _encode(a: argparse.Namespace) -> None:
 
 def add_parser(subparsers) -> None:
     """Add ``train-vae`` and ``encode`` to the l2world subparsers."""
-    from l2world.train.vae_config import PRESETS
+    from l2world.cli_help import LazyHelp
+
+    def presets():
+        from l2world.train.vae_config import PRESETS
+        return ", ".join(PRESETS)
     t = subparsers.add_parser("train-vae", help="stage 1: train the ResNet VAE on a frame set")
     t.add_argument("--dataset", required=True, metavar="DIR", help="an image (maze) frame set")
     t.add_argument("--out", required=True, metavar="RUN",
                    help="run directory (resumes if it exists)")
     t.add_argument("--preset", nargs="+", default=["cpu32"],
-                   help=f"stacked presets, later win: {', '.join(PRESETS)}")
+                   help=LazyHelp("stacked presets, later win: {}", presets))
     t.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override VAETrainConfig fields")
     t.add_argument("--max-steps", type=int, help="optimizer steps budget")

@@ -19,7 +19,6 @@ from PIL import Image, ImageDraw
 from l2world.envs.errors import EnvError
 from l2world.envs.maze.env import Maze3DEnv
 from l2world.envs.maze.oracle import OracleAgent
-from l2world.envs.maze.render import render_frames
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, sample_task
 from l2world.envs.maze.textures import TEXTURE_FILTERS, make_textures
 
@@ -93,6 +92,7 @@ def show_maze(
     task = sample_task(MazeSamplerConfig(), seed=seed)
     poses = oracle_rollout(task, seed, steps)
     marks = [int(t) for t in np.linspace(0, len(poses) - 1, frames).round()]
+    from l2world.envs.maze.render import render_frames  # numba kernels: not for --help
     views = render_frames(task, env_textures, poses[marks], R, texture_filter)  # [frames, R, R, 3]
     rows = 1 if frames == 1 else 2
     cols = math.ceil(frames / rows)
