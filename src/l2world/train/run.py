@@ -119,13 +119,16 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def _model_with_defaults(run: dict) -> dict:
-    """A run's saved model section with fields added to its Config since then at their
-    defaults (so a new option, off by default, does not make old runs "a different config")."""
+def with_defaults(config_cls, saved: dict | None) -> dict | None:
+    """A saved model config (a run's config.json, a checkpoint) with the fields added to
+    ``config_cls`` since it was saved at their defaults: a new option, off by default, neither
+    makes an old run "a different config" nor an old checkpoint unloadable."""
+    if saved is None:
+        return None
     try:
-        return dataclasses.asdict(get_model(run["model_name"]).Config(**run["model"]))
-    except (TypeError, ValueError, L2WorldError):
-        return run["model"]
+        return dataclasses.asdict(config_cls(**saved))
+    except (TypeError, ValueError, L2WorldError):  # a field gone since, or a refused value
+        return saved
 
 
 def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict:
@@ -142,7 +145,8 @@ def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict
         if "run" not in old:
             raise RunError(f"{out}: a run of an older l2world version (no sectioned config); "
                            "train into a new --out")
-        before = {**old["run"], "model": _model_with_defaults(old["run"])}
+        before = {**old["run"], "model": with_defaults(get_model(old["run"]["model_name"]).Config,
+                                                       old["run"]["model"])}
         changes = {k: v for k, v in diff(_flat(before), _flat(meta["run"])).items()
                    if k not in RUNTIME_KEYS}
         changes.update({f"dataset.{k}": v for k, v in
@@ -197,22 +201,12 @@ def read_checkpoint_file(path: Path) -> dict:
     return ckpt
 
 
-def _with_defaults(saved: dict | None, model: WorldModel) -> dict | None:
-    """A checkpoint's model config with the fields added to the model's Config since it was
-    saved filled in with their defaults (a new option, off by default, keeps old runs loading)."""
-    if saved is None:
-        return None
-    try:
-        return dataclasses.asdict(type(model.cfg)(**saved))
-    except (TypeError, ValueError):  # a field that no longer exists, or a refused value
-        return saved
-
 
 def load_checkpoint(path: Path, model: WorldModel) -> dict:
     ckpt = read_checkpoint_file(path)
     if ckpt.get("model_name", model.name) != model.name:
         raise RunError(f"{path}: checkpoint of model {ckpt.get('model_name')!r}, not {model.name!r}")
-    saved = _with_defaults(ckpt.get("model_config"), model)
+    saved = with_defaults(type(model.cfg), ckpt.get("model_config"))
     if saved != model.config_dict():
         raise RunError(f"{path}: checkpoint of another model config "
                        f"({diff(saved or {}, model.config_dict())})")
