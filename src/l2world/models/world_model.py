@@ -25,6 +25,7 @@ import torch.nn as nn
 
 from l2world.data.spec import DataSpec
 from l2world.models.base import ModelError, WorldModel, register
+from l2world.models.recall import RecallHead
 from l2world.models.sequence import SequenceConfig, SequenceModel, lever_options
 
 
@@ -47,6 +48,7 @@ class WorldModelConfig:
     gate_half_life_max: float = 0.0  # ... to this many steps (log-uniform per head)
     rope: bool = True  # RoPE in the attention layers
     lookup_init: bool = False  # attention layers start as a lookup of the previous step
+    recall_head: bool = False  # a copy path from what followed earlier matching steps (recall.py)
 
     def __post_init__(self):
         _positive(self, "d_model", "n_layers", "n_heads", "n_slots")
@@ -98,6 +100,7 @@ class RawWorldModel(WorldModel):
         self.seq = SequenceModel(cfg.sequence_config(chunk_size))  # f_theta
         self.latent_dec = LatentDecoder(d)  # g_S
         self.obs_dec = nn.Linear(d, obs_dim)  # g_O
+        self.recall = RecallHead(obs_dim, spec.n_actions) if cfg.recall_head else None
         nn.init.zeros_(self.obs_dec.weight)
         nn.init.zeros_(self.obs_dec.bias)
         mean = spec.obs_mean or (0.0,) * obs_dim
@@ -139,8 +142,23 @@ class RawWorldModel(WorldModel):
 
         z_hat_next[:, t] is the normalised prediction of o_{t+1}."""
         z = self.normalise(obs)
-        h, state = self.seq(self._tokens(z, action, reset), state, mode=mode)
-        return z + self.obs_dec(self.latent_dec(h)), state
+        seq_state, recall_state = self._split(state)
+        h, seq_state = self.seq(self._tokens(z, action, reset), seq_state, mode=mode)
+        return self._recall(z, action, z + self.obs_dec(self.latent_dec(h)), seq_state,
+                            recall_state)
+
+    def _split(self, state):
+        """The model's state -> (the sequence model's, the recall head's): with the recall
+        head on, the state is the pair; without, the sequence model's alone."""
+        if self.recall is None:
+            return state, None
+        return state if state is not None else (None, None)
+
+    def _recall(self, z, action, base, seq_state, recall_state):
+        if self.recall is None:
+            return base, seq_state
+        pred, recall_state = self.recall(z, action, base, recall_state)
+        return pred, (seq_state, recall_state)
 
     def loss(self, batch: dict, state):
         """Normalised MSE of o_{t+1}, averaged over the segment's B x L positions with invalid
@@ -167,8 +185,12 @@ class RawWorldModel(WorldModel):
         (z_hat of o_{t+1} [B, O] normalised, state)."""
         obs, action, reset = self._inputs(x)
         z = self.normalise(obs)
-        h, state = self.seq.step(self._tokens(z, action, reset), state)
-        return z + self.obs_dec(self.latent_dec(h)), state
+        seq_state, recall_state = self._split(state)
+        h, seq_state = self.seq.step(self._tokens(z, action, reset), seq_state)
+        pred, state = self._recall(z[:, None], action[:, None],
+                                   (z + self.obs_dec(self.latent_dec(h)))[:, None], seq_state,
+                                   recall_state)
+        return pred[:, 0], state
 
     def as_input(self, pred, x_true: dict) -> dict:
         """Prediction z_hat [B, O] (normalised) -> the next step's input in o units, with the
@@ -180,7 +202,7 @@ class RawWorldModel(WorldModel):
         return x
 
     def memory_features(self, state) -> dict[int, torch.Tensor]:
-        return gsa_memory_features(state, self.seq.config.pattern)
+        return gsa_memory_features(self._split(state)[0], self.seq.config.pattern)
 
     def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
         """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode; with
