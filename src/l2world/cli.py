@@ -124,6 +124,11 @@ def _strips(a):
 
 
 def _demo(a):
+    if a.family == "maze" and a.dry_run:
+        from l2world.plan_resources import dry_run
+        dry_run(a.out or "demo-maze", a.plan, 1.0 if a.scale is None else a.scale, a.set,
+                a.seed, a.workers, a.threads, a.with_baselines, json_path=a.json)
+        return
     if a.family == "maze":
         from l2world.demo_maze import demo_maze
         demo_maze(a.out or "demo-maze", a.plan, 1.0 if a.scale is None else a.scale, a.set,
@@ -271,6 +276,10 @@ def parser() -> argparse.ArgumentParser:
                    help="maze: cpu (the top-down rung as raw cells, this machine), paper "
                    "(first-person, GPU), tiny / tiny-frames (smoke runs)")
     d.add_argument("--threads", type=int, default=1, help="maze: torch threads per stage")
+    d.add_argument("--dry-run", action="store_true",
+                   help="maze: print the resource plan (frames, disk, RAM, GPU memory, time per "
+                   "stage, each figure's source) and check the disk; runs nothing")
+    d.add_argument("--json", metavar="PATH", help="maze, --dry-run: also write the plan as JSON")
     d.add_argument("--no-diagnostics", action="store_true",
                    help="cart-pole: skip the diagnostics stage (checkpoints, shuffle, horizon, "
                    "predictive coding, memory map of the 4-envs and 8k models)")

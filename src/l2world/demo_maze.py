@@ -130,6 +130,38 @@ def _scaled(plan: MazeDemoPlan, scale: float) -> MazeDemoPlan:
 
 
 BASELINES = ("dreamer", "nwm")  # trained on the many set with the same preset and budget
+SHUFFLES = {"many": ("unseen",), "few": ("seen-few", "unseen")}  # run -> shuffle diagnostic sets
+
+
+def set_names(p: MazeDemoPlan) -> tuple[dict[str, str], dict[str, str]]:
+    """The plan's training sets and evaluation sets by role."""
+    names = {"many": custom_name(p.many_envs, p.long_len, p.frames, p.maze_size),
+             "few": custom_name(p.few_envs, p.long_len, p.frames, p.maze_size),
+             "short": custom_name(p.many_envs, p.short_len, p.frames, p.maze_size)}
+    evals = {"unseen": eval_name(names["many"], "unseen"),
+             "seen-many": eval_name(names["many"], "seen"),
+             "seen-few": eval_name(names["few"], "seen"),
+             "homogeneous": eval_name(names["many"], "homogeneous")}
+    return names, evals
+
+
+def run_config(p: MazeDemoPlan, model: str, short: bool = False, seed: int = 0,
+               threads: int = 1, overrides=()):
+    cfg = build_run_config(model, list(p.model_presets),
+                           [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
+                            *overrides])
+    if not short:
+        return cfg
+    # the same frames per step as the long runs: batch x (long / short) short trajectories
+    # (the same steps then mean the same training frames for every model)
+    b = cfg.optim.batch_size * p.long_len // p.short_len
+    return replace(cfg, optim=replace(cfg.optim, batch_size=b))
+
+
+def scored_sets(run: str) -> tuple[str, ...]:
+    """The evaluation sets a run is scored on: the unseen mazes and the few set's mazes for all
+    (finding 4 compares them there), the many set's seen mazes for the runs trained on them."""
+    return ("unseen", "seen-few") + (("seen-many",) if run != "few" else ())
 
 
 def _job(fn_name: str, args: tuple, kwargs: dict):
@@ -223,6 +255,9 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
         raise DemoError(f"unknown maze demo plan {plan!r}; valid: {', '.join(PLANS)}")
     p = _scaled(PLANS[plan], scale)
     out = Path(out)
+    from l2world.plan_resources import check_disk, plan_stages  # refused before any stage
+    check_disk(plan_stages(plan, scale, overrides, seed, workers, threads, with_baselines,
+                           timing=False)[0], out)
     t0 = time.perf_counter()
 
     def log(msg):
@@ -233,13 +268,7 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
         gen = functools.partial(generate_topdown, view=p.view, window=p.window)
     else:
         gen = generate_maze
-    names = {"many": custom_name(p.many_envs, p.long_len, p.frames, p.maze_size),
-             "few": custom_name(p.few_envs, p.long_len, p.frames, p.maze_size),
-             "short": custom_name(p.many_envs, p.short_len, p.frames, p.maze_size)}
-    evals = {"unseen": eval_name(names["many"], "unseen"),
-             "seen-many": eval_name(names["many"], "seen"),
-             "seen-few": eval_name(names["few"], "seen"),
-             "homogeneous": eval_name(names["many"], "homogeneous")}
+    names, evals = set_names(p)
     data = {k: gen(n, out / "data" / k, seed=seed, workers=workers,
                    resolution=None if p.view == "topdown-raw" else p.resolution,
                    progress=progress) for k, n in {**names, **evals}.items()}
@@ -256,25 +285,15 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
                                  threads=threads) for k in names}
         log("latents encoded")
 
-    def config(model, short=False):
-        cfg = build_run_config(model, list(p.model_presets),
-                               [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
-                                *overrides])
-        if not short:
-            return cfg
-        # the same frames per step as the long runs: batch x (long / short) short trajectories
-        # (the same steps then mean the same training frames for every model)
-        b = cfg.optim.batch_size * p.long_len // p.short_len
-        return replace(cfg, optim=replace(cfg.optim, batch_size=b))
+    config = functools.partial(run_config, p, seed=seed, threads=threads,
+                               overrides=overrides)
 
     runs = {k: (out / "runs" / k, config(p.model, short=k == "short"), lat[k]) for k in names}
     for name in BASELINES if with_baselines else ():
         runs[f"{name}-many"] = (out / "runs" / f"{name}-many", config(name), lat["many"])
     res = out / "results"
-    # which evaluation sets each run is scored on: the unseen mazes and the few set's mazes for
-    # all (finding 4 compares them there), the many set's seen mazes for the runs trained on them
-    scored = {k: ("unseen", "seen-few") + (("seen-many",) if k != "few" else ()) for k in runs}
-    shuffles = {"many": ("unseen",), "few": ("seen-few", "unseen")}
+    scored = {k: scored_sets(k) for k in runs}
+    shuffles = SHUFFLES
     ev = dict(batch_size=p.eval_batch, restarts=p.restarts, restart_t_min=p.restart_from,
               threads=threads, progress=progress)
     shuffle = ShuffleConfig(contexts=p.shuffle_contexts, seed=seed)
