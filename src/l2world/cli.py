@@ -81,8 +81,8 @@ def _train_config(a):
             overrides.append(f"{key}={flag}")
     if a.compile:
         overrides.append("compile=true")
-    from l2world.train.config import DEFAULT_PRESET
-    return build_run_config(model, _presets(a.preset or [DEFAULT_PRESET.get(model, "cartpole")]),
+    from l2world.models.base import get_model
+    return build_run_config(model, _presets(a.preset or [get_model(model).default_preset]),
                             overrides)
 
 
@@ -202,8 +202,9 @@ def parser() -> argparse.ArgumentParser:
                    "chosen from the dataset's observation kind: raw -> l2world-raw, latent -> "
                    "l2world-image)"))
     t.add_argument("--preset", nargs="+", default=None,
-                   help=f"stacked presets, later win: {', '.join(PRESETS)} (default: the "
-                   "model's paper scale, cartpole or maze-paper)")
+                   help=f"stacked presets, later win: {', '.join(PRESETS)}, each with the "
+                   "model's own sizes (default: the model's default_preset, its paper scale: "
+                   "cartpole or maze-paper)")
     t.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override config fields: section.key or a bare key (sections data, "
                    "model, optim, runtime; see train/config.py)")

@@ -1,7 +1,8 @@
 """The world-model contract: every registered model goes through train -> checkpoint ->
 interrupt and resume (bit-identical to an uninterrupted run) -> evaluate -> report on the
 tiniest data, through the same trainer, evaluator and report (which never name a model class).
-A new model is done when it has a recipe here and this test passes."""
+The data a model runs on follows from its own ``check_spec``: a new model needs no edit here,
+it is done when this test passes (tests/models/test_toy_model.py adds one from one file)."""
 
 import os
 import signal
@@ -12,10 +13,11 @@ import torch
 from helpers import tiny_config, tiny_dataset
 from l2world.config import build
 from l2world.data.maze import generate_maze
+from l2world.data.spec import DataSpec, cartpole_spec
 from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
-from l2world.models.base import (DEFAULT_MODEL, ModelError, default_model_for, get_model,
-                                 model_names)
+from l2world.models.base import (DEFAULT_MODEL, ModelError, WorldModel, default_model_for,
+                                 get_model, model_names)
 from l2world.report.report import report
 from l2world.train.encode import encode_dataset
 from l2world.train.run import load_run
@@ -41,23 +43,54 @@ def _image(root):
     return {"train": latents, "eval": evalset, "presets": ("maze-tiny",), "metric": "psnr"}
 
 
-# (model, data) pairs; the baselines run on both kinds of data (docs/baselines.md), on shorter
-# windows in two segments (their loss carries the state from segment to segment)
-RECIPES = {"l2world-raw": (_raw,), "l2world-image": (_image,), "dreamer": (_raw, _image),
-           "nwm": (_raw, _image), "transformer": (_raw,)}
+# The contract's data, each with a spec of its kind: a model runs on each whose spec its
+# check_spec accepts for training (the baselines on both, docs/baselines.md)
+SPECS = {_raw: cartpole_spec(),
+         _image: DataSpec("latent", "latent_mean", (8,), "float32", 17, extra={"vae": {}})}
+# a model with several recipes runs on shorter windows in two segments (its loss carries the
+# state from segment to segment)
 WINDOWS = {_raw: dict(seq_len=40, segment_len=20), _image: dict(segment_len=12)}
-CASES = [pytest.param(name, recipe, WINDOWS[recipe] if len(recipes) > 1 else {},
-                      id=name if len(recipes) == 1 else f"{name}-{recipe.__name__[1:]}",
-                      marks=[pytest.mark.slow] if len(recipes) > 1 and recipe is _image else [])
-         for name, recipes in sorted(RECIPES.items()) for recipe in recipes]
 
 
-def test_every_registered_model_has_a_recipe():
-    assert set(model_names()) == set(RECIPES), "add a recipe for each new model"
+def recipes_of(model: type[WorldModel]) -> list:
+    """The contract's data builders whose data ``model`` trains on."""
+    out = []
+    for recipe, spec in SPECS.items():
+        try:
+            model.check_spec(spec, "train")
+        except ModelError:
+            continue
+        out.append(recipe)
+    return out
+
+
+def contract_cases(model: type[WorldModel]) -> list:
+    """pytest params (name, recipe, window) of ``model``; the image data of a model that runs
+    on both kinds is slow."""
+    recipes = recipes_of(model)
+    return [pytest.param(model.name, recipe, WINDOWS[recipe] if len(recipes) > 1 else {},
+                         id=model.name if len(recipes) == 1
+                         else f"{model.name}-{recipe.__name__[1:]}",
+                         marks=[pytest.mark.slow] if len(recipes) > 1 and recipe is _image
+                         else [])
+            for recipe in recipes]
+
+
+CASES = [case for name in model_names() for case in contract_cases(get_model(name))]
+
+
+def test_every_registered_model_trains_on_some_contract_data():
+    assert all(recipes_of(get_model(name)) for name in model_names()), \
+        "a model must train on raw vectors or a latent store (or add its data to SPECS)"
 
 
 @pytest.mark.parametrize("name, recipe, window", CASES)
 def test_contract(name, recipe, window, tmp_path):
+    check_contract(name, recipe, window, tmp_path)
+
+
+def check_contract(name, recipe, window, tmp_path):
+    """train -> interrupt, resume (bit-identical) -> evaluate -> report for model ``name``."""
     data = recipe(tmp_path)
     from l2world.data.format import ShardedDataset
     from l2world.data.spec import spec_of
@@ -95,7 +128,6 @@ def test_a_model_refuses_data_it_cannot_use(tmp_path):
     with pytest.raises(ModelError, match="latent store"):
         train(tiny_config("l2world-image", ("maze-tiny",), max_steps=1), raw, tmp_path / "r",
               progress=False)
-    from l2world.data.spec import DataSpec
     with pytest.raises(ModelError, match="raw vector"):
         get_model("l2world-raw").check_spec(DataSpec("image", "frames", (32, 32, 3), "uint8", 17),
                                             "train")

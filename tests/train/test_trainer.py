@@ -200,18 +200,6 @@ def test_bf16_autocast_trains_and_auto_means_cuda_only(data, tmp_path):
         tiny_config(autocast="fp8")
 
 
-def test_every_preset_key_is_known_to_some_section_or_model():
-    from dataclasses import fields
-
-    from l2world.models.base import get_model, model_names
-    from l2world.train.config import DEFAULT_PRESET, PRESETS, SECTIONS
-    known = {f.name for c in SECTIONS.values() for f in fields(c)}
-    known |= {f.name for m in model_names() for f in fields(get_model(m).Config)}
-    for name, preset in PRESETS.items():
-        assert set(preset) <= known, (name, set(preset) - known)
-    assert set(DEFAULT_PRESET) == set(model_names()) and set(DEFAULT_PRESET.values()) <= set(PRESETS)
-
-
 def test_checkpoint_carries_the_cuda_rng_state_where_cuda_trains(data, tmp_path, monkeypatch):
     """Image-model masks and NWM noise are drawn on the training device, so a CUDA resume is
     exact only if the checkpoint carries that device's generator (tests/gpu checks it for real)."""

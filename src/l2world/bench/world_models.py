@@ -19,6 +19,7 @@ import torch
 
 from l2world.config import ConfigError
 from l2world.data.spec import DataSpec, cartpole_spec
+from l2world.models.base import baseline_names
 from l2world.models.vae import VAEConfig
 from l2world.train.config import build_run_config
 from l2world.train.run import build_model
@@ -33,7 +34,6 @@ FAMILIES = {
     # L2World with each recall lever of issue 18 (docs/model.md, "Recall levers")
     "maze-raw-cpu": (("maze-raw-cpu",), "topdown-raw", "l2world-raw", 1000),
 }
-BASELINES = ("dreamer", "nwm")
 # (row label, registered model, config overrides) per family; the default is L2World and the
 # baselines at the family's presets
 LEVER_ROWS = (("l2world-raw", "l2world-raw", {}),
@@ -123,7 +123,7 @@ def bench_world_models(families=tuple(FAMILIES), repeats: int = 3, decode_steps:
     try:
         for fam in families:
             presets, kind, ours, T = FAMILIES[fam]
-            rows_of = ROWS.get(fam, [(n, n, {}) for n in (ours, *BASELINES)])
+            rows_of = ROWS.get(fam, [(n, n, {}) for n in (ours, *baseline_names())])
             runs = [_runners(n, presets, kind, T, decode_steps, o, label)
                     for label, n, o in rows_of]
             for _, train, infer in runs:  # warm-up

@@ -123,6 +123,13 @@ def write_tasks(root: Path, spec: MazeSetSpec, seed: int) -> dict[str, int]:
     return overlap
 
 
+def shard_count(name: str, scale: float = 1.0, shard_frames: int = SHARD_FRAMES) -> int:
+    """How many shards one run of set `name` writes: what `--part I/N` splits."""
+    spec = get_spec(name)
+    per_env, traj_len = spec.sizes(scale)
+    return len(shard_ranges(per_env * spec.n_envs, max(1, shard_frames // traj_len)))
+
+
 def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                   workers: int = 1, resolution: int | None = None, progress: bool = True,
                   shard_frames: int = SHARD_FRAMES, texture_filter: str = "mip",
@@ -146,8 +153,7 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
     info = describe(spec, seed, scale, resolution)
     info["texture_filter"] = texture_filter
     shard_traj = max(1, shard_frames // info["traj_len"])
-    mine = None if part is None else part_range(len(shard_ranges(info["n_trajectories"],
-                                                                 shard_traj)), part)
+    mine = None if part is None else part_range(shard_count(name, scale, shard_frames), part)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
                "seed": seed, "scale": scale, "resolution": resolution, "shard_traj": shard_traj,
                "env_set": spec.env_source, "maze_size": spec.maze_size}

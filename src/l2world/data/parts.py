@@ -55,6 +55,15 @@ def part_range(n_shards: int, part: tuple[int, int]) -> range:
     return range(n_shards * (i - 1) // n, n_shards * i // n)
 
 
+def finished_parts(d: Path) -> dict[int, set[int]]:
+    """N -> the parts I of N whose part file is in ``d`` (a part writes it last)."""
+    found: dict[int, set[int]] = {}
+    for p in d.iterdir() if d.is_dir() else ():
+        if m := _PART.match(p.name):
+            found.setdefault(int(m.group(2)), set()).add(int(m.group(1)))
+    return found
+
+
 def write_part(root: Path, part: tuple[int, int], request: dict, shards: range,
                manifest: dict) -> Path:
     """Write part file of ``part`` (its shards' manifest) into ``root``; returns its path."""

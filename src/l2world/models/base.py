@@ -16,15 +16,22 @@ Contract (the trainer and the evaluator use nothing else):
 that L inputs have L targets); ``loss`` returns the mean loss over the segment's targets, a dict
 of floats to log, and the state after its L inputs (the trainer detaches it and carries it into
 the next segment: block recurrence). ``x_t`` / ``x_next`` are dicts of tensors [B, ...] for
-``model.eval_keys``. A model class registers with ``@register("name")``; its ``Config`` is a
-frozen dataclass of what changes the model (runtime knobs such as the GSA chunk length are
-passed separately and may change on resume).
+``model.eval_keys``. A model class registers with ``@register("name")`` in its own file; its
+``Config`` is a frozen dataclass of what changes the model (runtime knobs such as the GSA chunk
+length are passed separately and may change on resume), ``presets`` its sizes at each preset
+and ``default_preset`` the one ``l2world train`` uses without ``--preset``.
+
+Registry: every module of this package is imported on the first look-up (a built-in model is
+one new file in ``models/``), then every entry point of the group ``l2world.models`` (a model
+in another package: ``[project.entry-points."l2world.models"] name = "pkg.module"``).
 """
 
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict
+import importlib
+import pkgutil
+from dataclasses import asdict, fields
 from typing import ClassVar
 
 import torch
@@ -43,6 +50,14 @@ class WorldModel(nn.Module):
 
     name: ClassVar[str] = ""
     Config: ClassVar[type]
+    # {preset name: {Config field: value}}: the model's sizes at each preset that it supports
+    # (train/config.py holds the data, optim and runtime keys of the shared presets); a preset
+    # it does not list is refused for it
+    presets: ClassVar[dict[str, dict]] = {}
+    default_preset: ClassVar[str] = ""  # the preset used without --preset (paper scale)
+    # one of the paper's baselines (Sec. 4.2): trained beside L2World by `demo maze
+    # --with-baselines` and `bench model`, named in the report's baseline note
+    baseline: ClassVar[bool] = False
 
     def __init__(self, cfg, spec: DataSpec):
         super().__init__()
@@ -118,33 +133,62 @@ def copy_state(state):
 
 
 _REGISTRY: dict[str, type[WorldModel]] = {}
+_loaded = False
+
+
+def _check_presets(name: str, cls: type[WorldModel]) -> None:
+    """A model's presets set only fields of its Config, and its default preset is one of them
+    (a mistake here is the model author's: it fails at import, with the model's name)."""
+    if cls.default_preset not in cls.presets:
+        raise RuntimeError(f"world model {name!r}: default_preset {cls.default_preset!r} is not "
+                           f"one of its presets ({', '.join(cls.presets) or 'none'})")
+    known = {f.name for f in fields(cls.Config)}
+    for preset, sizes in cls.presets.items():
+        if set(sizes) - known:
+            raise RuntimeError(f"world model {name!r}, preset {preset!r}: "
+                               f"{sorted(set(sizes) - known)} are not fields of its Config")
 
 
 def register(name: str):
     def wrap(cls):
         if name in _REGISTRY and _REGISTRY[name] is not cls:
             raise RuntimeError(f"world model {name!r} registered twice")
+        _check_presets(name, cls)
         cls.name = name
         _REGISTRY[name] = cls
         return cls
     return wrap
 
 
-def _load_builtin() -> None:
-    import l2world.models.image  # noqa: F401  (registers l2world-image)
-    import l2world.models.world_model  # noqa: F401  (registers l2world-raw)
-    import l2world.models.dreamer  # noqa: F401  (registers dreamer)
-    import l2world.models.nwm  # noqa: F401  (registers nwm)
-    import l2world.models.transformer  # noqa: F401  (registers transformer)
+def _load_models() -> None:
+    """Import every module of this package and every ``l2world.models`` entry point, once:
+    the models register themselves."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    from importlib.metadata import entry_points
+
+    import l2world.models as package
+    for info in pkgutil.iter_modules(package.__path__, f"{package.__name__}."):
+        if not info.ispkg:
+            importlib.import_module(info.name)
+    for ep in entry_points(group="l2world.models"):
+        ep.load()
 
 
 def model_names() -> list[str]:
-    _load_builtin()
+    _load_models()
     return sorted(_REGISTRY)
 
 
+def baseline_names() -> list[str]:
+    """The registered models that are baselines of the paper (``WorldModel.baseline``)."""
+    return [n for n in model_names() if _REGISTRY[n].baseline]
+
+
 def get_model(name: str) -> type[WorldModel]:
-    _load_builtin()
+    _load_models()
     if name not in _REGISTRY:
         raise ModelError(f"unknown model {name!r}; registered: {', '.join(sorted(_REGISTRY))}")
     return _REGISTRY[name]

@@ -76,11 +76,22 @@ class DreamerConfig:
                 raise ModelError(f"model.{k} must be >= 0, got {getattr(self, k)}")
 
 
+# Sizes at each preset: parameter counts within 1.5x of L2World's at the CPU presets
+# (docs/baselines.md, `l2world bench model`); the paper-scale presets keep size50m (the defaults)
+_TINY = dict(deter=32, hidden=16, stoch=4, classes=4, blocks=2, mlp_layers=1)
+_MAZE_CPU = dict(deter=256, hidden=128, stoch=16, classes=16, blocks=4, mlp_layers=2)
+
+
 @register("dreamer")
 class DreamerWorldModel(BaselineIO, WorldModel):
     """RSSM world model (no actor, critic or reward head) on raw vectors or VAE latents."""
 
     Config = DreamerConfig
+    presets = {"cartpole": {},
+               "cpu": dict(deter=112, hidden=56, stoch=8, classes=8, blocks=4, mlp_layers=2),
+               "tiny": _TINY, "maze-paper": {}, "maze-cpu": _MAZE_CPU, "maze-tiny": _TINY,
+               "maze-raw-cpu": _MAZE_CPU}
+    default_preset, baseline = "cartpole", True
 
     def __init__(self, cfg: DreamerConfig, spec: DataSpec, chunk_size: int = 16):
         super().__init__(cfg, spec)

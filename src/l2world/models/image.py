@@ -38,7 +38,7 @@ from l2world.models.base import ModelError, WorldModel, register
 from l2world.models.sequence import SequenceConfig, SequenceModel, lever_options
 from l2world.models.ssim import ssim
 from l2world.models.vae import VAE, VAEConfig, frames_to_input, psnr, read_checkpoint
-from l2world.models.world_model import LatentDecoder, gsa_memory_features
+from l2world.models.world_model import L2WORLD_SIZES, LatentDecoder, gsa_memory_features
 
 MIN_SIGMA = 1e-3  # floor of the predicted std: keeps log(sigma_hat) and the KL finite
 
@@ -121,6 +121,7 @@ class ImageWorldModel(WorldModel):
     """GSA world model over VAE latents; evaluates on frames through its frozen VAE."""
 
     Config = ImageModelConfig
+    presets, default_preset = L2WORLD_SIZES, "maze-paper"
 
     def __init__(self, cfg: ImageModelConfig, spec: DataSpec, chunk_size: int = 16):
         super().__init__(cfg, spec)

@@ -105,11 +105,26 @@ class Denoiser(nn.Module):
         return eps.flatten(-2)
 
 
+# Sizes at each preset: parameter counts within 1.5x of L2World's at the CPU presets
+# (docs/baselines.md, `l2world bench model`); the paper-scale presets keep CDiT-XL (the defaults)
+# but for the tokens of an observation: a cart-pole state is one token, a 5 x 5 top-down window
+# (75 values) 5 tokens of one window row each
+_TINY = dict(dit_width=16, dit_depth=1, dit_heads=2, dit_tokens=1, sample_steps=2, ema_decay=0.5)
+_MAZE_CPU = dict(dit_width=96, dit_depth=2, dit_heads=4, dit_tokens=8, sample_steps=10,
+                 ema_decay=0.995)
+
+
 @register("nwm")
 class NWMWorldModel(BaselineIO, WorldModel):
     """Conditional diffusion over the next observation given a window of F frames."""
 
     Config = NWMConfig
+    presets = {"cartpole": dict(dit_tokens=1),
+               "cpu": dict(dit_width=36, dit_depth=2, dit_heads=4, dit_tokens=1, sample_steps=10,
+                           ema_decay=0.99),
+               "tiny": _TINY, "maze-paper": {}, "maze-cpu": _MAZE_CPU, "maze-tiny": {**_TINY, "dit_tokens": 4},
+               "maze-raw-cpu": {**_MAZE_CPU, "dit_tokens": 5}}
+    default_preset, baseline = "cartpole", True
 
     def __init__(self, cfg: NWMConfig, spec: DataSpec, chunk_size: int = 16):
         super().__init__(cfg, spec)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from l2world.models.base import ModelError, register
 from l2world.models.sequence import SequenceConfig
-from l2world.models.world_model import RawWorldModel
+from l2world.models.world_model import L2WORLD_SIZES, RawWorldModel
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,9 @@ class TransformerWorldModel(RawWorldModel):
     """``l2world-raw`` with exact attention in every layer."""
 
     Config = TransformerConfig
-    baseline = True
+    # L2World's sizes at every preset, without GSA's slots
+    presets = {p: {k: v for k, v in sizes.items() if k != "n_slots"}
+               for p, sizes in L2WORLD_SIZES.items()}
 
     def memory_features(self, state):
         raise ModelError("model 'transformer' has no fixed-size memory (a key/value cache): "

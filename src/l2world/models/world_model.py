@@ -85,11 +85,25 @@ class LatentDecoder(nn.Module):
         return h + self.mlp(self.norm(h))
 
 
+# D, L, d, l_M at each preset (train/config.py: its data, optim and runtime keys); cartpole is
+# the paper's cart-pole scale (the Config defaults), maze-paper its maze scale (appendix B.2)
+L2WORLD_SIZES: dict[str, dict] = {
+    "cartpole": {},
+    "cpu": dict(d_model=64, n_layers=2, n_heads=4, n_slots=32),
+    "tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8),
+    "maze-paper": dict(d_model=1024, n_layers=18, n_heads=32, n_slots=64),
+    "maze-cpu": dict(d_model=128, n_layers=3, n_heads=4, n_slots=64),
+    "maze-tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8),
+    "maze-raw-cpu": dict(d_model=128, n_layers=2, n_heads=4, n_slots=64),
+}
+
+
 @register("l2world-raw")
 class RawWorldModel(WorldModel):
     """L2World on raw state vectors: one token per step, trained end to end."""
 
     Config = WorldModelConfig
+    presets, default_preset = L2WORLD_SIZES, "cartpole"
 
     def __init__(self, cfg: WorldModelConfig, spec: DataSpec, chunk_size: int = 16):
         super().__init__(cfg, spec)

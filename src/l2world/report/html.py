@@ -92,14 +92,15 @@ def _set_value(v) -> str:
 def train_command(meta: dict, run: Path) -> str:
     """An ``l2world train`` command that builds this run's resolved config: the single preset
     closest to it, then ``--set`` of every value that differs from that preset."""
-    from l2world.train.config import PRESETS, build_run_config
+    from l2world.train.config import build_run_config, preset_names
     cfg = meta["run"]
 
     def changes(preset):
         base = build_run_config(cfg["model_name"], [preset]).to_dict()
         return [f"{sec}.{k}={_set_value(v)}" for sec, d in cfg.items() if isinstance(d, dict)
                 for k, v in d.items() if base.get(sec, {}).get(k) != v]
-    preset, sets = min(((p, changes(p)) for p in PRESETS), key=lambda ps: len(ps[1]))
+    preset, sets = min(((p, changes(p)) for p in preset_names(cfg["model_name"])),
+                       key=lambda ps: len(ps[1]))
     args = ["l2world", "train", "--dataset", meta["dataset"]["path"], "--out", str(run),
             "--model", cfg["model_name"], "--preset", preset] + (["--set", *sets] if sets else [])
     return shlex.join(args)

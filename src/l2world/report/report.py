@@ -288,9 +288,6 @@ def k_step_figures(res: dict, out: Path, metric: str, labels: Labels = Labels())
     return md + [" ".join(figures), ""]  # one paragraph: side by side where there is room
 
 
-BASELINES = ("dreamer", "nwm")
-
-
 def built_from(files) -> list[str]:
     """Markdown: the results files, folded (a page of absolute paths would open the report)."""
     dirs = list(dict.fromkeys(str(Path(f).parent) for f in files))
@@ -312,7 +309,8 @@ def model_names_of(files) -> set[str]:
 
 def baseline_note(names: set[str]) -> list[str]:
     """The paper's expectation, stated where the report holds a baseline beside L2World."""
-    found = sorted(n for n in names if n in BASELINES)
+    from l2world.models.base import baseline_names
+    found = sorted(set(names) & set(baseline_names()))
     if not found:
         return []
     return [f"Baselines in this report: {', '.join(found)}. The paper's expectation (Sec. 4.2): "

@@ -1,7 +1,9 @@
 """Run config in sections (data, model, optim, runtime) and the named presets of each family.
 
-``l2world train --preset NAME [NAME ...] --set key=value``: presets stack (later ones win); a key
-is ``section.field`` or a bare field name that exactly one section has. The model section is the
+``l2world train --preset NAME [NAME ...] --set key=value``: presets stack (later ones win); a
+preset sets the model's own sizes (``WorldModel.presets``) and the data, optim and runtime keys
+below (``PRESETS``), each in its section. A ``--set`` key is ``section.field`` or a bare field
+name that exactly one section has. The model section is the
 registered model's own ``Config`` (``models.base``), so its keys depend on ``--model``. Every
 value is validated when the config is built; a bad one is a ``ConfigError`` naming the key.
 Runtime keys (``RUNTIME_KEYS``) do not change what a run computes and may differ on resume.
@@ -128,12 +130,9 @@ def build_run_config(model_name: str, presets=(), overrides=()) -> RunConfig:
         values[sec][name] = _coerce(classes[sec], name, value)
 
     for name in presets:
-        if name not in PRESETS:
-            raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
-        for k, v in PRESETS[name].items():
-            if k.split(".")[-1] in owners or k.startswith(("data.", "optim.", "runtime.")):
-                put(k, v, f"preset {name}")
-            # a preset may carry keys of another model family; they are skipped for this one
+        for sec, items in preset_sections(model_name, name).items():
+            for k, v in items.items():
+                put(f"{sec}.{k}", v, f"preset {name}")
     items = overrides.items() if isinstance(overrides, dict) else map(_split, overrides)
     for k, v in items:
         put(k, v, "override")
@@ -148,65 +147,60 @@ def run_config_from_dict(d: dict) -> RunConfig:
                      **{s: cls(**d[s]) for s, cls in SECTIONS.items()})
 
 
-# Presets, one block per family. Keys are bare field names (see build_run_config).
+# Presets of the data, optim and runtime sections, one block per family: {preset: {section:
+# {field: value}}}. A model's sizes at each preset are its own (``WorldModel.presets`` in its
+# file), so a model field never collides with another model's or with these keys.
 CARTPOLE_PRESETS: dict[str, dict] = {
     # Paper scale (appendix: D=128, L=4, d=4, l_M=64; batch 128, 100 epochs, 1e-4 -> 2.04e-5).
     "cartpole": {},
     # This machine: a smaller model and a step budget that trains in a few minutes on 2 cores.
-    "cpu": dict(d_model=64, n_layers=2, n_heads=4, n_slots=32, batch_size=32, max_steps=600,
-                lr=2e-3, lr_final=1e-4, warmup_steps=100, log_every=25, ckpt_every=250),
+    "cpu": {"optim": dict(batch_size=32, max_steps=600, lr=2e-3, lr_final=1e-4, warmup_steps=100),
+            "runtime": dict(log_every=25, ckpt_every=250)},
     # Tests and smoke runs.
-    "tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8, batch_size=4, max_steps=6,
-                 warmup_steps=2, lr=1e-3, log_every=2, ckpt_every=3),
+    "tiny": {"optim": dict(batch_size=4, max_steps=6, warmup_steps=2, lr=1e-3),
+             "runtime": dict(log_every=2, ckpt_every=3)},
 }
 
 MAZE_PRESETS: dict[str, dict] = {
     # Paper scale (appendix B.2/B.3: D=1024, L=18, 32 heads, l_M=64; batch 10, lr 2e-4 -> 8.8e-5;
     # 10K-step trajectories in segments of block recurrence).
-    "maze-paper": dict(d_model=1024, n_layers=18, n_heads=32, n_slots=64, batch_size=10,
-                       epochs=10.0, lr=2e-4, lr_final=8.8e-5, warmup_steps=1000,
-                       seq_len=0, segment_len=1000, chunk_size=64),
+    "maze-paper": {"optim": dict(batch_size=10, epochs=10.0, lr=2e-4, lr_final=8.8e-5,
+                                 warmup_steps=1000),
+                   "data": dict(seq_len=0, segment_len=1000), "runtime": dict(chunk_size=64)},
     # This machine: 2.1 s/step at 1 thread on a loaded 2-core CPU (docs/benchmarks.md, bench
     # stage2), so 1500 steps take ~50 min there; docs/results.md ran 220 of them and found no
     # in-context learning at that budget (the sizing goal of issue 8 is not met yet).
-    "maze-cpu": dict(d_model=128, n_layers=3, n_heads=4, n_slots=64, batch_size=8,
-                     max_steps=1500, lr=1e-3, lr_final=1e-4, warmup_steps=100, seq_len=0,
-                     segment_len=250, log_every=25, ckpt_every=250),
-    "maze-tiny": dict(d_model=16, n_layers=1, n_heads=2, n_slots=8, batch_size=2, max_steps=4,
-                      warmup_steps=1, lr=1e-3, log_every=2, ckpt_every=2),
+    "maze-cpu": {"optim": dict(batch_size=8, max_steps=1500, lr=1e-3, lr_final=1e-4,
+                               warmup_steps=100),
+                 "data": dict(seq_len=0, segment_len=250),
+                 "runtime": dict(log_every=25, ckpt_every=250)},
+    "maze-tiny": {"optim": dict(batch_size=2, max_steps=4, warmup_steps=1, lr=1e-3),
+                  "runtime": dict(log_every=2, ckpt_every=2)},
     # The top-down maze as raw cell colours (`generate maze --view topdown-raw`) with
     # `l2world-raw`: the CPU plan of `l2world demo maze` (docs/results.md, the top-down rung,
     # R1: ~3.8 s/step at 1 thread on this 2-core CPU, batch 16 x 1000 steps).
-    "maze-raw-cpu": dict(d_model=128, n_layers=2, n_heads=4, n_slots=64, batch_size=16,
-                         max_steps=800, lr=2e-3, lr_final=1e-4, warmup_steps=50, seq_len=0,
-                         segment_len=250, log_every=25, ckpt_every=50),
+    "maze-raw-cpu": {"optim": dict(batch_size=16, max_steps=800, lr=2e-3, lr_final=1e-4,
+                                   warmup_steps=50),
+                     "data": dict(seq_len=0, segment_len=250),
+                     "runtime": dict(log_every=25, ckpt_every=50)},
 }
+PRESETS: dict[str, dict] = {**CARTPOLE_PRESETS, **MAZE_PRESETS}
 
-# The baselines' sizes at each preset (their keys are their own, so the L2World models skip
-# them): parameter counts within 1.5x of L2World's at the CPU presets (docs/baselines.md,
-# ``l2world bench model``); the data and optimizer keys are shared, so every model sees the same
-# training frames. Paper-scale presets keep the baselines' own defaults (DreamerV3 size50m,
-# NWM CDiT-XL).
-_BASELINE_TINY = dict(deter=32, hidden=16, stoch=4, classes=4, blocks=2, mlp_layers=1,
-                      dit_width=16, dit_depth=1, dit_heads=2, dit_tokens=1, sample_steps=2,
-                      ema_decay=0.5)
-BASELINE_SIZES: dict[str, dict] = {
-    "cpu": dict(deter=112, hidden=56, stoch=8, classes=8, blocks=4, mlp_layers=2,
-                dit_width=36, dit_depth=2, dit_heads=4, dit_tokens=1, sample_steps=10,
-                ema_decay=0.99),
-    "tiny": _BASELINE_TINY,
-    "cartpole": dict(dit_tokens=1),  # a cart-pole state is one token
-    "maze-cpu": dict(deter=256, hidden=128, stoch=16, classes=16, blocks=4, mlp_layers=2,
-                     dit_width=96, dit_depth=2, dit_heads=4, dit_tokens=8, sample_steps=10,
-                     ema_decay=0.995),
-    "maze-tiny": {**_BASELINE_TINY, "dit_tokens": 4},
-    # a 5 x 5 top-down window is 75 values: 5 tokens of one window row each
-    "maze-raw-cpu": dict(deter=256, hidden=128, stoch=16, classes=16, blocks=4, mlp_layers=2,
-                         dit_width=96, dit_depth=2, dit_heads=4, dit_tokens=5, sample_steps=10,
-                         ema_decay=0.995),
-}
-PRESETS: dict[str, dict] = {name: {**p, **BASELINE_SIZES.get(name, {})}
-                            for name, p in {**CARTPOLE_PRESETS, **MAZE_PRESETS}.items()}
-# The paper-scale preset each model trains with when no --preset is given.
-DEFAULT_PRESET = {"l2world-raw": "cartpole", "l2world-image": "maze-paper",
-                  "dreamer": "cartpole", "nwm": "cartpole", "transformer": "cartpole"}
+
+def preset_names(model_name: str) -> list[str]:
+    """The presets ``model_name`` has sizes for: the shared ones in ``PRESETS`` order, then its
+    own."""
+    from l2world.models.base import get_model
+    own = get_model(model_name).presets
+    return [p for p in PRESETS if p in own] + [p for p in own if p not in PRESETS]
+
+
+def preset_sections(model_name: str, preset: str) -> dict[str, dict]:
+    """{section: {field: value}} of ``preset`` for ``model_name``: the model's own sizes and the
+    shared data, optim and runtime keys. A preset the model has no sizes for is refused."""
+    from l2world.models.base import get_model
+    model = get_model(model_name)
+    if preset not in model.presets:
+        raise ConfigError(f"model {model_name} has no sizes for preset {preset!r}; "
+                          f"valid: {', '.join(preset_names(model_name))}")
+    return {"model": model.presets[preset], **PRESETS.get(preset, {})}
