@@ -39,7 +39,8 @@ def _generate(a):
     a.texture_filter = a.texture_filter or "mip"
     with locks.new_dir_removed_on_error(a.out):  # a second generate into DIR is refused
         locks.acquire(a.out, "dataset")
-        _generate_family(a)
+        from l2world.data.engines import generate_with_engine
+        generate_with_engine(a, _generate_family)
 
 
 def _generate_family(a):
@@ -182,6 +183,13 @@ def parser() -> argparse.ArgumentParser:
                    help="maze: texture lookup, mip (filtered, default) or nearest (unfiltered)")
     g.add_argument("--part", metavar="I/N", help="maze: write only part I of N (1-based), "
                    "joined by `l2world join`")
+    g.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="maze: local (this machine, --workers processes) or ray (one Ray task "
+                   "of --workers CPUs per part, then join; needs the cluster extra)")
+    g.add_argument("--parts", type=int, metavar="N", help="--engine ray: parts (default: "
+                   "those already in --out, else min(shards, cluster CPUs // --workers))")
+    g.add_argument("--address", metavar="ADDR", help="--engine ray: the cluster's address "
+                   "(default: a local cluster started for the run)")
     g.add_argument("--view", choices=["first-person", "topdown", "topdown-raw"],
                    default=None,
                    help="maze: the paper's 3D frames, or the egocentric top-down window with "
