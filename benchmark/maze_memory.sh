@@ -26,8 +26,9 @@ declare -A RUNGS=(
   [nope]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000 rope=false"  # no RoPE
   [lookup]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000 rope=false lookup_init=true"  # + lookup init
   [transformer]="short_conv=4"                                   # --model transformer
+  [recall]="recall_head=true"                                    # today's GSA + the recall head
 )
-order=(${@:-hybrid lookup nope transformer conv gates base})
+order=(${@:-recall hybrid lookup nope transformer conv gates base})
 for rung in "${order[@]}"; do
   model=l2world-raw; [ "$rung" = transformer ] && model=transformer
   run=runs/ladder-$rung-s$STEPS

@@ -36,6 +36,12 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
         assert any(f.startswith(f"{run}__eval-unseen") for f in files), files
         seen_name = json.loads((out / "data" / seen / "manifest.json").read_text())["name"]
         assert any(f.startswith(f"{run}__{seen_name}__") for f in files), files
+    # the ablation: the same model without the plan's levers, on the unseen mazes only
+    assert any(f.startswith("plain__eval-unseen") for f in files), files
+    assert not any(f.startswith("plain__") and "unseen" not in f for f in files), files
+    cfg = {k: json.loads((out / "runs" / k / "config.json").read_text())["run"]["model"]
+           for k in ("many", "plain")}
+    assert cfg["many"]["recall_head"] and not cfg["plain"]["recall_head"]
     for base in ("dreamer", "nwm"):
         assert any(f.startswith(f"{base}-many__eval-unseen") for f in files), files
     metrics = set(pq.read_table(next(res.glob("many__eval-unseen*.parquet")),
@@ -59,7 +65,8 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     assert "## The paper's maze findings at this budget" in md
     section = md.split("## The paper's maze findings at this budget")[1].split("\n\n")[2]
     verdict = {r.split(" | ")[1]: r.split("**")[-2] for r in section.splitlines()[2:]}
-    assert len(verdict) == 10 and set(verdict.values()) <= set(VERDICTS), verdict
+    assert len(verdict) == 12 and set(verdict.values()) <= set(VERDICTS), verdict
+    assert any("without recall_head=true" in k for k in verdict), verdict
     gain = next(v for k, v in verdict.items() if "ideal learner with memory 10" in k)
     assert gain != "not measured"  # the top-down set's ideal learners beside the restarts
     old = next(v for k, v in verdict.items() if "recallable-old" in k)

@@ -88,18 +88,26 @@ class MazeDemoPlan:
     eval_batch: int = 16
     strips: StripsConfig = StripsConfig(t=(1, 100, 900), k=8, n=2, search=16)
     jobs: int = 3  # stage processes at once: the three models train side by side
+    # lever overrides of model_set that the ablation run ("plain": the many set, the same
+    # budget, without them) goes without; () = no ablation run
+    ablation: tuple[str, ...] = ()
 
 
 PLANS = {
     # <= 60 min on this 2-core CPU (timed from nothing in docs/results.md, "l2world demo
-    # maze"): data ~1.5 min, then the three models side by side at 1 thread each (3.8 s/step
-    # with two processes on the two cores, batch 16 x 1000 steps, or 160 x 100 for the short
-    # set: the same frames per step), evaluations and diagnostics as the models finish.
+    # maze"): data ~1.5 min, then the models side by side at 1 thread each (batch 16 x 1000
+    # steps, or 160 x 100 for the short set: the same frames per step), evaluations and
+    # diagnostics as the models finish. L2World with the recall head (models/recall.py: GSA
+    # alone does not learn to recall at this budget, docs/results.md "Maze memory"), and the
+    # same model without it as the ablation.
     "cpu": MazeDemoPlan("topdown-raw", 15, 256, 4, 1000, 100, 256_000, 5, "", 0, "l2world-raw",
-                        ("maze-raw-cpu",), ("max_steps=400", "ckpt_every=100"), window=5),
+                        ("maze-raw-cpu",), ("max_steps=400", "ckpt_every=100",
+                                            "recall_head=true"), window=5,
+                        ablation=("recall_head=true",)),
     # tests and smoke runs
     "tiny": MazeDemoPlan("topdown-raw", 7, 4, 2, 40, 10, 320, 5, "", 0, "l2world-raw",
-                         ("tiny",), ("seq_len=0", "segment_len=20", "max_steps=4"), window=5,
+                         ("tiny",), ("seq_len=0", "segment_len=20", "max_steps=4",
+                                     "recall_head=true"), window=5, ablation=("recall_head=true",),
                          restarts=(1, 10), restart_from=21, shuffle_contexts=(10, 20),
                          strips=StripsConfig(t=(1, 20), k=4, n=2, search=4)),
     # the same in frames through a VAE (the rung below the paper's view; tests and probes)
@@ -145,10 +153,22 @@ def set_names(p: MazeDemoPlan) -> tuple[dict[str, str], dict[str, str]]:
     return names, evals
 
 
+def demo_runs(p: MazeDemoPlan, with_baselines: bool = False) -> dict[str, tuple]:
+    """The plan's runs: {run: (model, training set role, run_config keywords)}."""
+    runs = {k: (p.model, k, {"short": k == "short"}) for k in ("many", "few", "short")}
+    if p.ablation:
+        runs["plain"] = (p.model, "many", {"plain": True})
+    for name in BASELINES if with_baselines else ():  # the levers are L2World's options
+        runs[f"{name}-many"] = (name, "many", {"plain": True})
+    return runs
+
+
 def run_config(p: MazeDemoPlan, model: str, short: bool = False, seed: int = 0,
-               threads: int = 1, overrides=()):
+               threads: int = 1, overrides=(), plain: bool = False):
+    """``plain``: the ablation run, the plan's model_set without its ``ablation`` levers."""
+    model_set = [kv for kv in p.model_set if not (plain and kv in p.ablation)]
     cfg = build_run_config(model, list(p.model_presets),
-                           [f"optim.seed={seed}", f"threads={threads}", *p.model_set,
+                           [f"optim.seed={seed}", f"threads={threads}", *model_set,
                             *overrides])
     if not short:
         return cfg
@@ -160,7 +180,10 @@ def run_config(p: MazeDemoPlan, model: str, short: bool = False, seed: int = 0,
 
 def scored_sets(run: str) -> tuple[str, ...]:
     """The evaluation sets a run is scored on: the unseen mazes and the few set's mazes for all
-    (finding 4 compares them there), the many set's seen mazes for the runs trained on them."""
+    (finding 4 compares them there), the many set's seen mazes for the runs trained on them;
+    the ablation run ("plain") on the unseen mazes only."""
+    if run == "plain":
+        return ("unseen",)
     return ("unseen", "seen-few") + (("seen-many",) if run != "few" else ())
 
 
@@ -288,9 +311,8 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     config = functools.partial(run_config, p, seed=seed, threads=threads,
                                overrides=overrides)
 
-    runs = {k: (out / "runs" / k, config(p.model, short=k == "short"), lat[k]) for k in names}
-    for name in BASELINES if with_baselines else ():
-        runs[f"{name}-many"] = (out / "runs" / f"{name}-many", config(name), lat["many"])
+    runs = {k: (out / "runs" / k, config(model, **kw), lat[role])
+            for k, (model, role, kw) in demo_runs(p, with_baselines).items()}
     res = out / "results"
     scored = {k: scored_sets(k) for k in runs}
     shuffles = SHUFFLES
@@ -334,7 +356,8 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
         stages.close()
     log("evaluated (with the horizon control), shuffled and mapped")
     write_roles(res, {"plan": plan, "scale": scale, "view": p.view, "late": p.restart_from,
-                      "runs": {k: k for k in names},
+                      "runs": {k: k for k in runs if k in (*names, "plain")},
+                      "ablation": list(p.ablation),
                       "eval_sets": {e: n for e, n in evals.items()},
                       "note": NOT_SHOWN_NOTE if plan != "paper" else ""})
     md = report([res], out / "report")

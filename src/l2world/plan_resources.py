@@ -340,10 +340,10 @@ def plan_stages(plan: str = "cpu", scale: float = 1.0, overrides=(), seed: int =
 
     # 3. training
     kw = dict(seed=seed, threads=threads, overrides=overrides)
-    runs = {k: dm.run_config(p, p.model, short=k == "short", **kw) for k in names}
-    for name in dm.BASELINES if with_baselines else ():
-        runs[f"{name}-many"] = dm.run_config(p, name, **kw)
-    data_of = {k: ("many" if k.endswith("-many") else k) for k in runs}
+    plan_runs = dm.demo_runs(p, with_baselines)
+    runs = {k: dm.run_config(p, model, **kw, **run_kw)
+            for k, (model, _, run_kw) in plan_runs.items()}
+    data_of = {k: role for k, (_, role, _) in plan_runs.items()}
     profiles = {}
     eff_train = _eff(gpu, fig, fig["train_ref_flops"].value / fig["train_ref_s"].value) \
         if timing else 1.0

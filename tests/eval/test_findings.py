@@ -70,15 +70,32 @@ def test_every_finding_shown_on_paper_like_results(tmp_path):
     shuffles = _paper_like(tmp_path)
     res = read_results(sorted(tmp_path.glob("*.parquet")))
     rows = maze_findings(res, ROLES, "mse", shuffles)
-    assert len(rows) == 10
-    assert len({r["check"] for r in rows}) == 10  # no check listed twice
-    assert [r["verdict"] for r in rows] == ["shown"] * 10, [(r["finding"], r["measured"])
+    assert len(rows) == 11
+    assert len({r["check"] for r in rows}) == 11  # no check listed twice
+    assert [r["verdict"] for r in rows] == ["shown"] * 11, [(r["finding"], r["measured"])
                                                             for r in rows]
     hc = rows[2 + 1]  # the horizon control, sign turned so that positive = full context better
     assert abs(hc["value"]["mean"] - 0.03) < 0.005
     by = {r["finding"]: r["value"]["mean"] for r in rows}
     assert abs(by["long-memory gain captured"] - 0.03 / 0.05) < 0.05  # of ideal w100 - all
     assert abs(by["recallable-old vs new"] - 0.3) < 0.05  # old / new
+    late = T >= 101  # many's error there: the curve, x 0.3 on the old targets
+    err = (0.3 - 0.2 * np.minimum(np.log10(T), 2.5) / 2.5) * np.where(OLD, 0.3, 1.0)
+    cost = 0.03 / err[late].mean()
+    assert abs(by["restart cost"] - cost) < 0.01  # of the full-context error
+
+
+def test_ablation_row_compares_many_with_the_plain_run(tmp_path):
+    _paper_like(tmp_path)
+    _write(tmp_path, "plain", SETS["unseen"], lambda t: 0.28 + 0 * t, 8, seed=6)
+    res = read_results(sorted(tmp_path.glob("*.parquet")))
+    roles = {**ROLES, "runs": {**ROLES["runs"], "plain": "plain"},
+             "ablation": ["recall_head=true"]}
+    rows = {r["finding"]: r for r in maze_findings(res, roles, "mse", [])}
+    row = rows["many vs plain (ablation), unseen"]
+    assert row["verdict"] == "shown" and "without recall_head=true" in row["check"]
+    assert "many vs plain (ablation), unseen" not in {
+        r["finding"] for r in maze_findings(res, ROLES, "mse", [])}  # no plain run: no row
 
 
 def test_reversed_results_are_not_shown_and_missing_rows_not_measured(tmp_path):
@@ -95,6 +112,7 @@ def test_reversed_results_are_not_shown_and_missing_rows_not_measured(tmp_path):
     assert rows["old context is used (horizon control)"]["verdict"] == "opposite"
     assert rows["long-memory gain captured"]["verdict"] == "opposite"  # restarting helps
     assert rows["recallable-old vs new"]["verdict"] == "opposite"  # old / new = 1 > 0.5
+    assert rows["restart cost"]["verdict"] == "opposite"  # restarting helps: < 10 %
     assert rows["many vs short, unseen"]["verdict"] == "not measured"  # no short results
     assert rows["gain over copy-last rises with T"]["verdict"] == "not measured"  # no copy rows
     assert rows["EL vs ER under shuffling"]["verdict"] == "not measured"
@@ -109,6 +127,7 @@ def test_recall_between_the_floor_and_the_goal_is_not_shown_and_no_references_no
     rows = {r["finding"]: r for r in maze_findings(res, ROLES, "mse", [])}
     assert rows["recallable-old vs new"]["verdict"] == "not shown"  # 0.5: on the line
     assert rows["long-memory gain captured"]["verdict"] == "not measured"  # no ideal rows
+    assert rows["restart cost"]["verdict"] == "opposite"  # 0 %: its interval lies below 10 %
     assert maze_findings(res, ROLES, "psnr", [])[-1]["finding"] == "EL vs ER under shuffling"
 
 

@@ -58,6 +58,7 @@ HIGHER_IS_BETTER = {"psnr", "ssim"}
 COPY_LAST = {"psnr": "psnr_copy_last", "mse": "mse_copy_last"}
 VERDICTS = ("shown", "not shown", "opposite", "not measured")
 RECALL_RATIO = 0.5  # finding 9: old / new error at most this
+RESTART_COST = 0.10  # issue 18's bar: restarting 100 steps back costs at least this of the error
 
 
 def read_roles(results) -> dict | None:
@@ -219,6 +220,11 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     add("few flat on unseen", "the few-env model is flat on unseen mazes",
         f"gain of the full context over the model restarted {top['w'] if top else 'w'} steps "
         "back on unseen mazes: many's minus few's", m)
+    if "plain" in runs:  # the ablation: the same model and budget without the plan's levers
+        levers = " ".join(roles.get("ablation", ())) or "its levers"
+        add("many vs plain (ablation), unseen", "(not in the paper) the levers are what helps",
+            f"many better than the same model without {levers}, T >= {late}",
+            _paired(many_u, late_of("plain", "unseen"), sign))
     el = _shuffle_loss(list(shuffles), runs.get("many", ""), sets.get("unseen", ""))
     er = _shuffle_loss(list(shuffles), runs.get("few", ""), sets.get("seen-few", ""))
     m = None
@@ -233,10 +239,26 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     return rows
 
 
+def _restart_row(res: dict, model: str, dataset: str, hc: list[dict], late: int,
+                 t_max: int) -> dict:
+    """What old context is worth to the many model, relative to its error: issue 18's bar."""
+    m = top = None
+    if hc:
+        top = max(hc, key=lambda r: r["w"])
+        cost = {e: -v for e, v in top["per_env"].items()}
+        m = _ratio(cost, _env_means(res, model, dataset, "mse", late, t_max))
+    w = top["w"] if top else "w"
+    return _row("restart cost", "(not in the paper) old context is worth much",
+                f"(many restarted {w} back - many) / many >= {RESTART_COST:.0%}, "
+                f"unseen, T >= {late}", m,
+                "-" if m is None else f"{m[0]:.1%} ± {m[1]:.1%} ({m[2]} envs)",
+                None if m is None else (m[0] - RESTART_COST, *m[1:]))
+
+
 def _reference_rows(res: dict, model: str, dataset: str, hc: list[dict], late: int,
                     t_max: int) -> list[dict]:
     """Findings 8 and 9 (module docstring): the many model against the ideal learners."""
-    have = set(res["metric"].tolist())
+    have, hc_all = set(res["metric"].tolist()), hc
     hc = [r for r in hc if ideal_name(r["w"]) in have and ideal_name(None) in have]
     m = w = None
     if hc:
@@ -246,7 +268,8 @@ def _reference_rows(res: dict, model: str, dataset: str, hc: list[dict], late: i
                  for k in (w, None)}
         m = _ratio(gain, {e: v - ideal[None][e] for e, v in ideal[w].items()
                           if e in ideal[None]})
-    rows = [_row("long-memory gain captured",
+    rows = [_restart_row(res, model, dataset, hc_all, late, t_max)]
+    rows += [_row("long-memory gain captured",
                  "(not in the paper) the model uses what old context can give",
                  f"(many restarted {w or 'w'} back - many) / (ideal learner with memory "
                  f"{w or 'w'} - with all), many, unseen, T >= {late}", m,

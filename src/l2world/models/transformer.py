@@ -24,6 +24,7 @@ class TransformerConfig:
     short_conv: int = 0  # causal depthwise conv kernel on q, k, v (0: off)
     rope: bool = True  # rotary position embedding (False: no positions, NoPE)
     lookup_init: bool = False  # start as a lookup of the previous step (models.attention)
+    recall_head: bool = False  # the copy path of models/recall.py, as in l2world-raw
 
     def __post_init__(self):
         for k in ("d_model", "n_layers", "n_heads"):

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 RUN_ABOUT = {"many": "many mazes, long trajectories",
              "few": "a few mazes, long trajectories",
-             "short": "the many mazes, short trajectories (the same frames)"}
+             "short": "the many mazes, short trajectories (the same frames)",
+             "plain": "the ablation: many, without the plan's levers (the recall head)"}
 SET_ABOUT = {"unseen": "new mazes", "seen-many": "the many set's mazes",
              "seen-few": "the few set's mazes",
              "homogeneous": "mazes alike in all but topology"}
