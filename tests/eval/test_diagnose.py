@@ -402,3 +402,58 @@ def test_paired_difference_is_taken_per_env_on_the_envs_both_have():
     mean, ci, n = paired_difference(a, b, 101, 10**9, "mse")
     assert n == 2 and mean == pytest.approx(((1.0 - 0.5) + (3.0 - 1.5)) / 2)  # env 3: a only
     assert paired_difference(a, b, 1, 4, "mse") is None
+
+
+# ------------------------------------------------------------ the registry: one file each
+
+def test_a_diagnostic_from_one_file_is_in_the_cli_and_the_report(setup, tmp_path, capsys,
+                                                                 monkeypatch):
+    """tests/eval/toy_diagnostic.py registers itself on import; nothing else names it."""
+    import importlib.util
+    from pathlib import Path
+
+    from l2world.eval.diagnose import registry
+    registry.diagnostics()  # the built-in ones, before the registry is copied
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    spec = importlib.util.spec_from_file_location(
+        "toy_diagnostic", Path(__file__).with_name("toy_diagnostic.py"))
+    toy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(toy)
+    capsys.readouterr()
+    for cmd, want in ((["diagnose", "--help"], f"toy                {toy.HELP}"),
+                      (["diagnose", "toy", "--help"], "--steps STEPS")):
+        with pytest.raises(SystemExit) as exit_:
+            main([*cmd])
+        assert exit_.value.code == 0 and want in capsys.readouterr().out
+    res = tmp_path / "results"
+    evaluate(setup["run"], setup["seen"], res, progress=False, horizons=(1,))
+    assert main(["diagnose", "toy", "--run", str(setup["run"]), "--dataset", str(setup["seen"]),
+                 "--out", str(res / "diag"), "--steps", "3"]) == 0
+    (path,) = (res / "diag").glob("diagnose-toy__*.json")
+    assert path.with_suffix(".png").is_file() and _read(path)["config"]["steps"] == 3
+    md = report([res], tmp_path / "rep").read_text()
+    assert "## Diagnostic: toy" in md and "| run | dataset | split | toy metric |" in md
+    assert "l2world diagnose toy --run" in md and "--steps 3" in md
+    assert (tmp_path / "rep" / "diagnose_toy.png").is_file()
+
+
+def test_every_diagnostic_is_in_the_cli_with_its_own_options(capsys):
+    from l2world.eval.diagnose.registry import diagnostics
+    names = list(diagnostics())
+    assert set(names) >= {"shuffle", "checkpoints", "memory-map", "predictive-coding",
+                          "horizon", "bme"}
+    with pytest.raises(SystemExit):
+        main(["diagnose", "--help"])
+    listing = capsys.readouterr().out
+    assert all(f"  {n} " in listing for n in names)
+    for name, flag in (("shuffle", "--fractions"), ("bme", "--t-min"),
+                       ("checkpoints", "--steps")):
+        with pytest.raises(SystemExit):
+            main(["diagnose", name, "--help"])
+        assert flag in capsys.readouterr().out
+    for argv, error in ((["bme", "--run", "r", "--dataset", "d", "--out", "o", "--metric",
+                          "mse"], "unrecognized arguments: --metric"),  # bme has no --metric
+                        (["no-such-diagnostic"], "invalid choice")):
+        with pytest.raises(SystemExit) as exit_:
+            main(["diagnose", *argv])
+        assert exit_.value.code == 2 and error in capsys.readouterr().err

@@ -49,13 +49,12 @@ from pathlib import Path
 import numpy as np
 
 from l2world.eval.control import horizon_control
+from l2world.eval.metrics import copy_last, metric_info
 from l2world.eval.references import error_by_tag, ideal_name
 from l2world.eval.results import ResultsError
 from l2world.eval.stats import mean_ci, per_env_mean
 
 DEMO_FILE = "demo-maze.json"
-HIGHER_IS_BETTER = {"psnr", "ssim"}
-COPY_LAST = {"psnr": "psnr_copy_last", "mse": "mse_copy_last"}
 VERDICTS = ("shown", "not shown", "opposite", "not measured")
 RECALL_RATIO = 0.5  # finding 9: old / new error at most this
 RESTART_COST = 0.10  # issue 18's bar: restarting 100 steps back costs at least this of the error
@@ -152,8 +151,8 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     """One row per finding: {finding, paper, check, measured, verdict} (module docstring)."""
     runs, sets = roles["runs"], roles["eval_sets"]
     late, t_max = int(roles.get("late", 101)), int(res["t"].max()) if len(res["t"]) else 0
-    sign = 1.0 if metric in HIGHER_IS_BETTER else -1.0  # sign * (a - b) > 0: a is better
-    unit = "dB" if metric == "psnr" else metric
+    info = metric_info(metric)
+    sign, unit = info.sign, info.unit or metric  # sign * (a - b) > 0: a is better
 
     def late_of(run, ds, m=metric, unit="env_id"):
         return _env_means(res, runs.get(run, ""), sets.get(ds, ""), m, late, t_max, unit)
@@ -173,7 +172,7 @@ def maze_findings(res: dict, roles: dict, metric: str, shuffles: list[dict] = ()
     add("many vs short, unseen", "many-env long-trajectory training is best on unseen mazes; "
         "long trajectories beat short ones at large T",
         f"many (long) better than short, T >= {late}", _paired(many_u, short_u, sign))
-    copy = COPY_LAST.get(metric)
+    copy = copy_last(metric)
     gain_late = gain_early = None
     if copy:
         c_late, c_early = late_of("many", "unseen", copy), early_of("many", "unseen", copy)
@@ -289,7 +288,7 @@ def findings_markdown(rows: list[dict], roles: dict, metric: str) -> list[str]:
     """The report's section: the table, the horizon control of every run, and what it means."""
     md = ["## The paper's maze findings at this budget", "",
           f"Plan `{roles.get('plan', '?')}`, metric `{metric}`"
-          f" ({'higher' if metric in HIGHER_IS_BETTER else 'lower'} is better); every "
+          f" ({'higher' if metric_info(metric).higher_is_better else 'lower'} is better); every "
           "interval is a 95% t-interval over environments of paired per-environment "
           "differences (eval/findings.py). Positive = the paper's direction; \"opposite\": "
           "the interval excludes 0 on the other side. Rows against the ideal learners "
@@ -317,7 +316,7 @@ def findings_markdown(rows: list[dict], roles: dict, metric: str) -> list[str]:
            '<details markdown="1"><summary>The horizon control of every run</summary>', "",
            "| run | set | w | full | restarted | gain of the full context |",
            "|---|---|---|---|---|---|"]
-    sign = 1.0 if metric in HIGHER_IS_BETTER else -1.0
+    sign = metric_info(metric).sign
     set_role = {name: role for role, name in roles.get("eval_sets", {}).items()}
     for r in roles.get("_horizon", []):
         md.append(f"| {r['model']} | {set_role.get(r['dataset'], r['dataset'])} | {r['w']} | "

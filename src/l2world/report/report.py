@@ -23,6 +23,7 @@ from l2world.report.tables import paper_tables, recall_tag_section  # noqa: E402
 from l2world.report.html import write_html  # noqa: E402
 from l2world.data.format import read_json  # noqa: E402
 from l2world.eval.findings import findings_section, read_roles  # noqa: E402
+from l2world.eval.metrics import is_curve, metric_info, ranked, references  # noqa: E402
 from l2world.report.diagnostics import find_results  # noqa: E402
 from l2world.report.labels import Labels, labels_of, wrap_title  # noqa: E402
 from l2world.report.diagnostics import sections as diagnostic_sections  # noqa: E402
@@ -32,41 +33,18 @@ TITLES = {"eval-seen-4envs": "Seen (4-envs' environments)", "eval-scope1": "Unse
           "eval-scope2": "Unseen, Scope 2"}
 TRAIN_ORDER = ["1-env", "4-envs", "16-envs", "8k-envs-scope1", "8k-envs-scope12"]
 RANGES = [(1, 1), (2, 10), (11, 100), (101, 10**9)]
-# error metrics the report knows, in order of preference, with their axis labels; "bme" rows
-# are per-env references, not errors over T
-METRICS = {"psnr": "one-step PSNR of o_{T+1} (dB, peak 1; higher is better)",
-           "mse": "one-step error (normalised MSE)",
-           "tv": "TV to the true next-state distribution"}
-HIGHER_IS_BETTER = {"psnr"}
-# the same for the k-step prediction of o_{T+k}
-K_METRICS = {"psnr": "PSNR of o_{T+k} (dB, peak 1; higher is better)",
-             "mse": "error of o_{T+k} (normalised MSE)"}
-# reference curves drawn with a metric when the results hold them (image models): copying the
-# last frame, the model restarted at every step (T = 1), and the VAE's reconstruction ceiling
-REFERENCES = {"psnr": {"psnr_copy_last": ("copy last frame", ":"),
-                       "psnr@w1": ("model at T=1", "--"),
-                       "psnr_vae": ("VAE ceiling", "-.")},
-              "mse": {"mse_copy_last": ("copy last frame", ":"),
-                      "mse@w1": ("model at T=1", "--")}}
-# reference learners computed from the data alone (the same for every model on a set: drawn
-# once per panel, in grey; eval.references, top-down raw maze sets)
-DATA_REFERENCES = {"mse": {"mse_ideal_w1": ("ideal learner, memory 1", (0, (1, 1)), "0.65"),
-                           "mse_ideal_w10": ("ideal, memory 10", (0, (3, 1)), "0.5"),
-                           "mse_ideal_w100": ("ideal, memory 100", (0, (6, 2)), "0.35"),
-                           "mse_ideal_all": ("ideal, all memory", "-", "0.2"),
-                           "mse_recall": ("recall learner", "-.", "0.45")}}
 
 
 def pick_metric(res: dict, metric: str | None = None) -> str:
     """The error metric to report: ``metric`` if given (it must be in the results), else the
-    first of METRICS present, else the first non-bme metric."""
-    present = [m for m in dict.fromkeys(res["metric"].tolist()) if m != "bme" and "@" not in m]
+    best-ranked one present (``eval.metrics``), else the first curve metric present."""
+    present = [m for m in dict.fromkeys(res["metric"].tolist()) if is_curve(m)]
     if metric is not None:
         if metric not in present:
             raise L2WorldError(f"metric {metric!r} is not in the results; present: "
                                f"{', '.join(present) or 'none'}")
         return metric
-    known = [m for m in METRICS if m in present]
+    known = ranked(present)
     if not (known or present):
         raise L2WorldError("the results hold no error metric (only bme rows)")
     return (known or present)[0]
@@ -144,7 +122,7 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
     means = np.concatenate([c["mean"] for c in curves]
                            + [c["mean"] for v in data_refs.values() for c in v[0]])
     means = means[np.isfinite(means) & (means > 0)]
-    log_y = metric not in HIGHER_IS_BETTER
+    log_y = not metric_info(metric).higher_is_better
     # at most 4 decades below the largest mean: ideal learners can reach ~0 on seen envs
     ylim = (max(means.min() / 3, means.max() * 3e-4), means.max() * 3) if (
         len(means) and log_y) else None
@@ -173,7 +151,7 @@ def plot_error_vs_context(curves, path: Path, metric: str = "mse", refs=None,
                title=_panel_title(ds, curves, labels))
         ax.grid(True, which="both", alpha=0.3)
         _plain_log_ticks(ax, np.concatenate([c["T"] for c in curves if c["dataset"] == ds]))
-    label = ylabel or METRICS.get(metric, metric)
+    label = ylabel or metric_info(metric).label
     axes[0][0].set_ylabel(label, fontsize=9 if len(label) > 40 else None)
     outside = dict(loc="upper left", bbox_to_anchor=(1.02, 1)) if len(models) * len(sets) > 6 \
         else {}
@@ -268,21 +246,21 @@ def k_step_figures(res: dict, out: Path, metric: str, labels: Labels = Labels())
     ks = horizons(res, metric)
     if not ks:
         return []
+    k_label = metric_info(metric).k_label
     md = ["## k-step predictions", "",
-          f"{K_METRICS.get(metric, metric)}: the autoregressive prediction of o_(T+k) after a "
+          f"{k_label or metric}: the autoregressive prediction of o_(T+k) after a "
           "context of T steps, the model's own predictions fed back with the true actions "
           "(docs/metrics.md); mean ± 95% CI over environments. The copy-last reference copies "
           "o_T.", ""]
     present = set(res["metric"].tolist())
     figures = []
     for k in ks:
-        refs = {label: (error_vs_context(res, metric=m, k=k), style)
-                for m, (label, style) in REFERENCES.get(metric, {}).items()
-                if m in present and k in horizons(res, m)}
+        refs = {r.legend: (error_vs_context(res, metric=r.name, k=k), r.style)
+                for r in references(metric) if r.name in present and k in horizons(res, r.name)}
         name = f"error_vs_context_k{k}.png"
         plot_error_vs_context(error_vs_context(res, metric=metric, k=k), out / name, metric,
                               refs, title=f"{k}-step prediction ({metric}) vs context "
-                              "(mean, 95% CI over envs)", ylabel=K_METRICS.get(metric),
+                              "(mean, 95% CI over envs)", ylabel=k_label,
                               labels=labels)
         figures.append(f"![k = {k}]({name})")
     return md + [" ".join(figures), ""]  # one paragraph: side by side where there is room
@@ -329,17 +307,15 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
     metric = pick_metric(res, metric)
     curves = error_vs_context(res, metric=metric)
     present = set(res["metric"].tolist())
-    refs = {label: (error_vs_context(res, metric=m), style)
-            for m, (label, style) in REFERENCES.get(metric, {}).items() if m in present}
-    data_refs = {label: (error_vs_context(res, metric=m), style, grey)
-                 for m, (label, style, grey) in DATA_REFERENCES.get(metric, {}).items()
-                 if m in present}
+    refs = {r.legend: (error_vs_context(res, metric=r.name), r.style)
+            for r in references(metric) if r.name in present}
+    data_refs = {r.legend: (error_vs_context(res, metric=r.name), r.style, r.grey)
+                 for r in references(metric, data=True) if r.name in present}
     labels = labels_of(read_roles(results))
     plot_error_vs_context(curves, out / "error_vs_context.png", metric, refs,
                           data_refs=data_refs, labels=labels)
-    what = ("One-step prediction error of o_{T+1} (MSE in normalised units, docs/metrics.md) "
-            "after a context of T steps" if metric == "mse" else
-            f"Prediction quality ({METRICS.get(metric, metric)}) after a context of T steps")
+    info = metric_info(metric)
+    what = f"{info.about or f'Prediction quality ({info.label})'} after a context of T steps"
     # the maze demo's findings open the page, the headline figure right after them
     findings = findings_section(res, results, metric, [
         r for r in map(read_json, find_results(results)) if r.get("diagnostic") == "shuffle"])
@@ -350,9 +326,8 @@ def report(results, out: str | Path, metric: str | None = None) -> Path:
            *labels.legend({c["model"]: c["train_set"] for c in curves}),
            table(res, metric, labels), "", *built_from(files)]
     md += baseline_note(model_names_of(files))
-    shown = {m: label for m, (label, *_) in {**REFERENCES.get(metric, {}),
-                                            **DATA_REFERENCES.get(metric, {})}.items()
-             if m in present}
+    shown = {r.name: r.legend for r in references(metric) + references(metric, data=True)
+             if r.name in present}
     if shown:  # the same table again per reference: folded, a click away
         md += [f'<details markdown="1"><summary>The same table for the references: '
                f'{", ".join(shown.values())}</summary>', ""]

@@ -19,6 +19,8 @@ import numpy as np
 from l2world.eval.aggregate import bme_pairs
 from l2world.eval.diagnose.common import (DiagnoseError, env_summary, header, open_eval,
                                           result_path, write_result)
+from l2world.eval.diagnose.figures import SPLIT_NAMES, cell, label, md_table
+from l2world.eval.diagnose.registry import Diagnostic, per_dataset, register_diagnostic
 from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
 
@@ -57,3 +59,43 @@ def diagnose_bme(run, dataset, out, cfg: BMEConfig = BMEConfig(), checkpoint=Non
                                   if (p["seen"] == f).any()}}
     return write_result(result_path(out, "bme", o.name, payload["dataset"], o.step, cfg.seed),
                         payload)
+
+
+def _arguments(p) -> None:
+    p.add_argument("--t-min", type=int, default=101, help="the model's error at t >= this")
+    p.add_argument("--transitions", type=int, default=256, help="transitions per env")
+
+
+def _config(a) -> BMEConfig:
+    return BMEConfig(a.t_min, a.transitions, a.batch_size or 512, a.seed)
+
+
+def plot_bme_results(results, path) -> None:
+    # the report's own BME scatter, so that both figures read alike; imported when drawing
+    # only (the figure is the report's; running the diagnostic does not need it)
+    from l2world.report.report import plot_bme
+    plot_bme([{"dataset": r["dataset"], "train_set": label(r), "bme": np.array(r["bme"]),
+               "error": np.array(r["error"]), "seen": np.array(r["seen"], bool)}
+              for r in results], path)
+
+
+def table_bme(results) -> list[str]:
+    rows = []
+    for r in results:
+        for split in SPLIT_NAMES:
+            if split in r["bme_summary"]:
+                b, e = r["bme_summary"][split], r["error_summary"][split]
+                rows.append([label(r), r["dataset"], split, b["n_envs"], cell(b["mean"], b["ci"]),
+                             cell(e["mean"], e["ci"]), f"{r['fraction_below'][split]:.2f}"])
+    return md_table(["run", "dataset", "split", "envs", "BME", "model error", "envs below BME"],
+                    rows)
+
+
+register_diagnostic(Diagnostic(
+    name="bme", rank=60, title="best-matching error (cart-pole)",
+    help="cart-pole: best-matching error against the model's error per env",
+    about="Per environment the best-matching error (the best training env's true simulator on "
+          "its trajectories) against the model's one-step error late in the context; below the "
+          "diagonal the model beats every training environment (EL).",
+    add_arguments=_arguments, run=per_dataset(diagnose_bme, _config), plot=plot_bme_results,
+    table=table_bme, metric=False))

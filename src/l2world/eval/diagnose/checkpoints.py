@@ -23,7 +23,11 @@ import torch
 from l2world.eval.aggregate import error_in_range, error_vs_context
 from l2world.eval.diagnose.common import (SPLITS, DiagnoseError, header, open_eval,
                                           pick_metric, result_path, tolist, write_result)
+from l2world.eval.diagnose.figures import (SPLIT_NAMES, band, cell, log_limits, md_table,
+                                           panels, save)
+from l2world.eval.diagnose.registry import Diagnostic, register_diagnostic
 from l2world.eval.evaluate import evaluate
+from l2world.eval.metrics import metric_info
 from l2world.eval.results import read_results
 from l2world.eval.stats import mean_ci, per_env_mean
 
@@ -129,3 +133,60 @@ def diagnose_checkpoints(run, datasets, out, cfg: CheckpointsConfig = Checkpoint
         paths.append(write_result(result_path(out, "checkpoints", o.name, payload["dataset"],
                                               o.step, cfg.seed), payload))
     return paths
+
+
+def _arguments(p) -> None:
+    p.add_argument("--steps", nargs="+", type=int, default=[], metavar="STEP",
+                   help="checkpoint steps (default: every snapshot of keep_every + the final)")
+    p.add_argument("--contexts", nargs="+", type=int, default=[1, 10, 100, 1000, 10000],
+                   metavar="T")
+    p.add_argument("--horizons", nargs="+", type=int, default=[1], metavar="K")
+
+
+def _run(a, command: str) -> list[Path]:
+    cfg = CheckpointsConfig(tuple(a.steps), tuple(a.contexts), tuple(a.horizons), a.metric,
+                            a.batch_size or 512, a.seed)
+    return diagnose_checkpoints(a.run, a.dataset, a.out, cfg, device=a.device,
+                                threads=a.threads, command=command)
+
+
+def plot_checkpoints(results, path) -> None:
+    chosen = [(r, split) for r in results for split in SPLIT_NAMES
+              if any(row["split"] == split for row in r["rows"])]
+    fig, axes = panels(len(chosen))
+    for ax, (r, split) in zip(axes, chosen):
+        for row in (row for row in r["rows"] if row["split"] == split):
+            band(ax, row["T"], row["mean"], row["ci"], label=f"step {row['step']}")
+        log_y = not metric_info(r["metric"]).higher_is_better
+        ax.set(xscale="log", xlabel="context length T", ylabel=r["metric"],
+               yscale="log" if log_y else "linear",
+               title=f"{r['run']} on {r['dataset']} ({split})")
+        if log_y:
+            log_limits(ax, [m for row in r["rows"] if row["split"] == split
+                            for m in row["mean"]])
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, title="checkpoint")
+    fig.suptitle("Checkpoints side by side (mean, 95% CI over envs)")
+    save(fig, path)
+
+
+def table_checkpoints(results) -> list[str]:
+    names = list(results[0]["rows"][0]["ranges"]) if results[0]["rows"] else []
+    late = names[-1] if names else ""
+    rows = [[r["run"], r["dataset"], x["split"], x["step"]] + [
+        cell(*x["ranges"][n][:2]) if x["ranges"][n] else "" for n in names] + [
+        cell(*x["vs_last"][late][:2]) if x.get("vs_last", {}).get(late) else ""]
+        for r in results for x in r["rows"]]
+    heads = [f"T{'' if n[0] == '>' else '='}{n}" for n in names]
+    return md_table(["run", "dataset", "split", "step", *heads,
+                     f"{heads[-1] if heads else ''} minus last step (paired per env)"], rows)
+
+
+register_diagnostic(Diagnostic(
+    name="checkpoints", rank=30, title="checkpoints of one run (transiency)",
+    help="several checkpoints of one run side by side, seen and unseen",
+    about="Several saved checkpoints (runtime.keep_every snapshots and the final one) of one "
+          "run on seen and unseen environments. Paper: the early checkpoint of the 4-envs run "
+          "generalises better to unseen envs than the over-trained one.",
+    add_arguments=_arguments, run=_run, plot=plot_checkpoints, table=table_checkpoints,
+    checkpoint=False))

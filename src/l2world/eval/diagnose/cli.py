@@ -1,5 +1,7 @@
-"""``l2world diagnose WHAT ...``: argument parsing of the diagnostics; the logic is in the
-modules of ``eval.diagnose`` (the figures in ``report.diagnostics``, called by ``l2world.cli``)."""
+"""``l2world diagnose WHAT ...``: argument parsing of the diagnostics in the registry
+(``eval.diagnose.registry``); each diagnostic's options, run, figure and table are in its own
+file. The registry is loaded (torch with it) only when a diagnostic is named or listed, so
+building the parser for another command, or ``l2world --help``, does not pay for it."""
 
 from __future__ import annotations
 
@@ -7,18 +9,13 @@ import argparse
 import shlex
 from pathlib import Path
 
-HELP = {"shuffle": "context observations shuffled (actions in place): the loss vs T",
-        "checkpoints": "several checkpoints of one run side by side, seen and unseen",
-        "memory-map": "t-SNE and silhouette of the recurrent memory per layer",
-        "predictive-coding": "o_T replaced by the model's own prediction: the loss afterwards",
-        "horizon": "the model restarted w steps back: the metric lost against full context",
-        "bme": "cart-pole: best-matching error against the model's error per env"}
+from l2world.cli_help import LazyHelp
 
 
-def _common(p: argparse.ArgumentParser, many_datasets: bool = True) -> None:
+def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", required=True, metavar="RUN")
-    p.add_argument("--dataset", required=True, nargs="+" if many_datasets else None,
-                   metavar="EVALDIR", help="evaluation sets (one result each)")
+    p.add_argument("--dataset", required=True, nargs="+", metavar="EVALDIR",
+                   help="evaluation sets (one result each)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output: diagnose-*.json and figures (a results directory, for "
                    "`l2world report` to show them)")
@@ -28,65 +25,57 @@ def _common(p: argparse.ArgumentParser, many_datasets: bool = True) -> None:
     p.add_argument("--batch-size", type=int, help="trajectories per batch")
 
 
-def _checkpoint(p):
-    p.add_argument("--checkpoint", help="a checkpoint file other than RUN/ckpt.pt")
-
-
-def _metric(p):
-    p.add_argument("--metric", help="metric (default: psnr, else mse, else latent_mse)")
-
-
-def add_parser(subparsers, func) -> argparse.ArgumentParser:
-    """Add ``diagnose`` and its WHAT subcommands; ``func(args)`` runs one (``l2world.cli``)."""
-    p = subparsers.add_parser("diagnose", help="ICL diagnostics: " + ", ".join(HELP))
-    sub = p.add_subparsers(dest="what", required=True)
-    sp = {w: sub.add_parser(w, help=h, description=h) for w, h in HELP.items()}
-    for w, s in sp.items():
-        _common(s)
-        if w != "checkpoints":
-            _checkpoint(s)
-        if w != "bme":
-            _metric(s)
-        s.set_defaults(func=func, _parser=s)
-    s = sp["shuffle"]
-    s.add_argument("--fractions", nargs="+", type=float, default=[0.2, 0.5], metavar="F",
-                   help="fraction of the context's observations moved (default 0.2 0.5)")
-    s.add_argument("--contexts", nargs="+", type=int, default=[10, 100, 1000], metavar="T")
-    s.add_argument("--max-trajectories", type=int, default=0, help="0: all")
-    s.add_argument("--positions", type=int, default=8, metavar="P",
-                   help="scored windows per trajectory and T (default 8; 1: the prefix only)")
-    s = sp["checkpoints"]
-    s.add_argument("--steps", nargs="+", type=int, default=[], metavar="STEP",
-                   help="checkpoint steps (default: every snapshot of keep_every + the final)")
-    s.add_argument("--contexts", nargs="+", type=int, default=[1, 10, 100, 1000, 10000],
-                   metavar="T")
-    s.add_argument("--horizons", nargs="+", type=int, default=[1], metavar="K")
-    s = sp["memory-map"]
-    s.add_argument("--layers", nargs="+", type=int, default=[], metavar="L",
-                   help="1-based layers (default 1, L/3, 2L/3, L)")
-    s.add_argument("--envs", type=int, default=4, help="environments (default 4)")
-    s.add_argument("--per-env", type=int, default=3, help="trajectories per env (default 3)")
-    s.add_argument("--include-seen", action="store_true", help="also training-set envs")
-    s.add_argument("--max-points", type=int, default=200, help="memory states per trajectory")
-    s = sp["predictive-coding"]
-    s.add_argument("--contexts", nargs="+", type=int, default=[10, 100, 1000], metavar="T")
-    s.add_argument("--k-max", type=int, default=8, help="offsets k = 1..K after o_T")
-    s.add_argument("--sequences", type=int, default=256, help="trajectories (default 256)")
-    s = sp["horizon"]
-    s.add_argument("--windows", nargs="+", type=int, default=[1, 10, 100, 1000], metavar="W")
-    s.add_argument("--restart-from", type=int, default=0, metavar="T",
-                   help="first scored position (default: the largest w that fits)")
-    s.add_argument("--restart-stride", type=int, default=10, metavar="N")
-    s = sp["bme"]
-    s.add_argument("--t-min", type=int, default=101, help="the model's error at t >= this")
-    s.add_argument("--transitions", type=int, default=256, help="transitions per env")
+def diagnostic_parser(d) -> argparse.ArgumentParser:
+    """The options of diagnostic ``d``: the common ones, --checkpoint and --metric where it
+    takes them, then its own."""
+    p = argparse.ArgumentParser(prog=f"l2world diagnose {d.name}", description=d.help)
+    _common(p)
+    if d.checkpoint:
+        p.add_argument("--checkpoint", help="a checkpoint file other than RUN/ckpt.pt")
+    if d.metric:
+        p.add_argument("--metric", help="metric (default: psnr, else mse, else latent_mse)")
+    d.add_arguments(p)
+    p.set_defaults(checkpoint=None, metric=None)
     return p
 
 
-def command_line(a: argparse.Namespace) -> str:
+class _Names:
+    """The registered names, loaded on first use (argparse checks WHAT against them)."""
+
+    def _names(self):
+        from l2world.eval.diagnose.registry import diagnostics
+        return list(diagnostics())
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
+def _listing() -> str:
+    from l2world.eval.diagnose.registry import diagnostics
+    return "\n".join(f"  {name:<18} {d.help}" for name, d in diagnostics().items())
+
+
+def add_parser(subparsers, func) -> argparse.ArgumentParser:
+    """Add ``diagnose WHAT [options]``; ``func(args)`` runs it (``l2world.cli``), with the
+    options of WHAT parsed by ``run_from_args``."""
+    p = subparsers.add_parser(
+        "diagnose", help="ICL diagnostics of a run (`l2world diagnose --help` lists them)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=LazyHelp("%(prog)s WHAT --help: the options of one.\n\ndiagnostics:\n{}",
+                             _listing))
+    p.add_argument("what", metavar="WHAT", choices=_Names(), help="the diagnostic")
+    p.add_argument("options", nargs=argparse.REMAINDER, help="its options (WHAT --help)")
+    p.set_defaults(func=func)
+    return p
+
+
+def command_line(what: str, p: argparse.ArgumentParser, a: argparse.Namespace) -> str:
     """The ``l2world diagnose`` command of parsed arguments (non-default options only)."""
-    args = ["l2world", "diagnose", a.what]
-    for act in a._parser._actions:
+    args = ["l2world", "diagnose", what]
+    for act in p._actions:
         if not act.option_strings or act.dest == "help":
             continue
         v = getattr(a, act.dest)
@@ -100,35 +89,11 @@ def command_line(a: argparse.Namespace) -> str:
     return shlex.join(args)
 
 
-def _batch(a, default: int) -> int:
-    return a.batch_size or default
-
-
 def run_from_args(a: argparse.Namespace) -> list[Path]:
-    """Run the diagnostic ``a.what`` on every --dataset; the result files."""
-    from l2world.eval.diagnose import bme, checkpoints, horizon, memory, predictive, shuffle
-    cmd, kw = command_line(a), dict(device=a.device, threads=a.threads)
-    if a.what == "checkpoints":
-        cfg = checkpoints.CheckpointsConfig(tuple(a.steps), tuple(a.contexts),
-                                            tuple(a.horizons), a.metric, _batch(a, 512), a.seed)
-        return checkpoints.diagnose_checkpoints(a.run, a.dataset, a.out, cfg, command=cmd, **kw)
-    if a.what == "shuffle":
-        cfg = shuffle.ShuffleConfig(tuple(a.fractions), tuple(a.contexts), a.metric,
-                                    _batch(a, 64), a.max_trajectories, a.seed, a.positions)
-        fn = shuffle.diagnose_shuffle
-    elif a.what == "memory-map":
-        cfg = memory.MemoryConfig(tuple(a.layers), a.envs, a.per_env, a.include_seen,
-                                  a.max_points, seed=a.seed)
-        fn = memory.diagnose_memory
-    elif a.what == "predictive-coding":
-        cfg = predictive.PredictiveConfig(tuple(a.contexts), a.k_max, a.sequences, a.metric,
-                                          _batch(a, 64), a.seed)
-        fn = predictive.diagnose_predictive
-    elif a.what == "horizon":
-        cfg = horizon.HorizonConfig(tuple(a.windows), a.restart_from, a.restart_stride,
-                                    a.metric, _batch(a, 512), a.seed)
-        fn = horizon.diagnose_horizon
-    else:
-        cfg = bme.BMEConfig(a.t_min, a.transitions, _batch(a, 512), a.seed)
-        fn = bme.diagnose_bme
-    return [fn(a.run, ds, a.out, cfg, a.checkpoint, command=cmd, **kw) for ds in a.dataset]
+    """Parse the options of the diagnostic ``a.what`` and run it on every --dataset; the
+    result files."""
+    from l2world.eval.diagnose.registry import diagnostics
+    d = diagnostics()[a.what]
+    p = diagnostic_parser(d)
+    opts = p.parse_args(a.options)
+    return d.run(opts, command_line(d.name, p, opts))

@@ -20,15 +20,12 @@ from l2world.data.format import ShardedDataset, read_json, write_json_atomic
 from l2world.data.spec import DataSpec, spec_of
 from l2world.errors import L2WorldError
 from l2world.eval.evaluate import ENV_KEYS
+from l2world.eval.metrics import metric_info, ranked
 from l2world.eval.stats import mean_ci, per_env_mean
 from l2world.models.base import WorldModel
 from l2world.train.data import gather, to_tensors
 from l2world.train.run import load_run
 
-# metrics where larger is better; for the others (MSE) a loss is changed - intact
-HIGHER_IS_BETTER = ("psnr", "ssim")
-# the metric a diagnostic reports by default, in order of preference
-PREFERRED = ("psnr", "mse", "latent_mse")
 # the error of a replaced frame (predictive coding), in order of preference
 ERROR_METRICS = ("pixel_mse", "mse", "latent_mse")
 SPLITS = ((True, "seen"), (False, "unseen"))
@@ -100,8 +97,10 @@ def open_eval(run, dataset, checkpoint=None, device: str = "cpu", threads: int =
     return Opened(model, meta, run, ds, spec, Path(dataset), keys, env_key, train_ids)
 
 
-def pick_metric(metrics, metric: str | None = None, order=PREFERRED) -> str:
-    metrics = list(metrics)
+def pick_metric(metrics, metric: str | None = None, order=None) -> str:
+    """``metric`` if the model has it, else the first of ``order`` (default: the metrics'
+    ranks, ``eval.metrics``) that it has."""
+    metrics, order = list(metrics), order or ranked()
     if metric is not None:
         if metric not in metrics:
             raise DiagnoseError(f"metric {metric!r} is not one of the model's: "
@@ -115,9 +114,9 @@ def pick_metric(metrics, metric: str | None = None, order=PREFERRED) -> str:
 
 
 def loss(metric: str, intact, changed):
-    """How much worse ``changed`` is than ``intact`` (positive = worse): intact - changed for
-    PSNR and SSIM, changed - intact for errors."""
-    return intact - changed if metric in HIGHER_IS_BETTER else changed - intact
+    """How much worse ``changed`` is than ``intact`` (positive = worse): intact - changed
+    where higher is better (PSNR, SSIM), changed - intact for errors."""
+    return metric_info(metric).loss(intact, changed)
 
 
 def env_summary(env: np.ndarray, seen: np.ndarray, value: np.ndarray) -> dict:

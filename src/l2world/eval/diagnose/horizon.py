@@ -22,9 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from l2world.eval.control import horizon_control
-from l2world.eval.diagnose.common import (HIGHER_IS_BETTER, SPLITS, DiagnoseError, header,
-                                          open_eval, pick_metric, result_path, write_result)
+from l2world.eval.diagnose.common import (SPLITS, DiagnoseError, header, open_eval,
+                                          pick_metric, result_path, write_result)
+from l2world.eval.diagnose.figures import SPLIT_NAMES, cell, label, loss_panels, md_table
+from l2world.eval.diagnose.registry import Diagnostic, per_dataset, register_diagnostic
 from l2world.eval.evaluate import evaluate
+from l2world.eval.metrics import metric_info
 from l2world.eval.results import read_results
 
 
@@ -65,7 +68,7 @@ def diagnose_horizon(run, dataset, out, cfg: HorizonConfig = HorizonConfig(), ch
     res = read_results([path])
     metric = pick_metric([m for m in dict.fromkeys(res["metric"].tolist()) if "@" not in m],
                          cfg.metric)
-    sign = 1.0 if metric in HIGHER_IS_BETTER else -1.0  # full - restarted is a loss for PSNR
+    sign = metric_info(metric).sign  # full - restarted is a loss for PSNR
     rows = []
     for flag, split in SPLITS:
         sub = _subset(res, res["seen"].astype(bool) == flag)
@@ -81,3 +84,47 @@ def diagnose_horizon(run, dataset, out, cfg: HorizonConfig = HorizonConfig(), ch
                "results_file": str(path), "rows": rows}
     out_path = result_path(out, "horizon", o.name, payload["dataset"], o.step, cfg.seed)
     return write_result(out_path, payload)
+
+
+def _arguments(p) -> None:
+    p.add_argument("--windows", nargs="+", type=int, default=[1, 10, 100, 1000], metavar="W")
+    p.add_argument("--restart-from", type=int, default=0, metavar="T",
+                   help="first scored position (default: the largest w that fits)")
+    p.add_argument("--restart-stride", type=int, default=10, metavar="N")
+
+
+def _config(a) -> HorizonConfig:
+    return HorizonConfig(tuple(a.windows), a.restart_from, a.restart_stride, a.metric,
+                         a.batch_size or 512, a.seed)
+
+
+def _curves(r):
+    for split in SPLIT_NAMES:
+        pts = [row for row in r["rows"] if row["split"] == split]
+        if pts:
+            yield (split, [p["w"] for p in pts], [p["loss"] for p in pts],
+                   [p["ci"] for p in pts])
+
+
+def plot_horizon(results, path) -> None:
+    loss_panels(results, path, _curves, "restart window w (steps of context kept)",
+                "lost against full context", "Horizon control")
+
+
+def table_horizon(results) -> list[str]:
+    rows = [[label(r), r["dataset"], x["split"], x["w"], cell(x["loss"], x["ci"]),
+             f"{x['full']:.4g}", f"{x['restarted']:.4g}", x["n_envs"]]
+            for r in results for x in r["rows"]]
+    return md_table(["run", "dataset", "split", "w", f"{results[0]['metric']} lost",
+                     "full context", "restarted", "envs"], rows)
+
+
+register_diagnostic(Diagnostic(
+    name="horizon", rank=20, title="how far back the model reads",
+    help="the model restarted w steps back: the metric lost against full context",
+    about="The model restarted w steps before each scored position t (context o_(t-w+1..t) "
+          "only) against the full context o_1..o_t, at the same positions: the metric lost "
+          "(positive = worse). A model that learns in context loses more as w shrinks; one "
+          "that reads only its last frames loses nothing once w covers them.",
+    add_arguments=_arguments, run=per_dataset(diagnose_horizon, _config), plot=plot_horizon,
+    table=table_horizon))

@@ -26,6 +26,8 @@ import torch
 
 from l2world.eval.diagnose.common import (DiagnoseError, header, open_eval, result_path,
                                           write_result)
+from l2world.eval.diagnose.figures import label, md_table, panels, plt, save
+from l2world.eval.diagnose.registry import Diagnostic, per_dataset, register_diagnostic
 from l2world.eval.rollout import at
 from l2world.models.base import WorldModel
 
@@ -144,3 +146,50 @@ def diagnose_memory(run, dataset, out, cfg: MemoryConfig = MemoryConfig(), check
                "results": out_layers}
     path = result_path(out, "memory-map", o.name, payload["dataset"], o.step, cfg.seed)
     return write_result(path, payload)
+
+
+def _arguments(p) -> None:
+    p.add_argument("--layers", nargs="+", type=int, default=[], metavar="L",
+                   help="1-based layers (default 1, L/3, 2L/3, L)")
+    p.add_argument("--envs", type=int, default=4, help="environments (default 4)")
+    p.add_argument("--per-env", type=int, default=3, help="trajectories per env (default 3)")
+    p.add_argument("--include-seen", action="store_true", help="also training-set envs")
+    p.add_argument("--max-points", type=int, default=200, help="memory states per trajectory")
+
+
+def _config(a) -> MemoryConfig:
+    return MemoryConfig(tuple(a.layers), a.envs, a.per_env, a.include_seen, a.max_points,
+                        seed=a.seed)
+
+
+def plot_memory(r: dict, path) -> None:
+    layers = r["results"]
+    fig, axes = panels(len(layers), 3.4, 3.5)
+    env = np.array(r["env_id"])
+    envs = list(dict.fromkeys(env.tolist()))
+    cmap = plt.get_cmap("tab10")
+    for ax, lay in zip(axes, layers):
+        xy = np.array(lay["xy"])
+        for i, e in enumerate(envs):
+            ax.scatter(*xy[env == e].T, s=4, color=cmap(i % 10), label=f"env {e}")
+        ax.set(title=f"layer {lay['layer']}: silhouette {lay['silhouette']:.2f}",
+               xticks=[], yticks=[])
+    axes[-1].legend(fontsize=7, markerscale=3)
+    fig.suptitle(f"Memory map: {label(r)} on {r['dataset']} (t-SNE, coloured by env)")
+    save(fig, path)
+
+
+def table_memory(results) -> list[str]:
+    rows = [[label(r), r["dataset"], x["layer"], f"{x['silhouette']:.3f}",
+             f"{x['silhouette_2d']:.3f}"] for r in results for x in r["results"]]
+    return md_table(["run", "dataset", "layer", "silhouette", "silhouette (2-D)"], rows)
+
+
+register_diagnostic(Diagnostic(
+    name="memory-map", rank=50, title="memory map",
+    help="t-SNE and silhouette of the recurrent memory per layer",
+    about="The recurrent memory of chosen layers along trajectories of a few envs, t-SNE per "
+          "layer coloured by env; silhouette on the memory's PCA features (higher: envs "
+          "better separated).",
+    add_arguments=_arguments, run=per_dataset(diagnose_memory, _config), plot=plot_memory,
+    table=table_memory, combined=False))

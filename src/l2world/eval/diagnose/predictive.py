@@ -27,6 +27,8 @@ from scipy import stats
 from l2world.eval.diagnose.common import (ERROR_METRICS, DiagnoseError, env_summary, header,
                                           loss, open_eval, pick_metric, result_path, tolist,
                                           write_result)
+from l2world.eval.diagnose.figures import SPLIT_NAMES, band, cell, label, md_table, panels, save
+from l2world.eval.diagnose.registry import Diagnostic, per_dataset, register_diagnostic
 from l2world.eval.rollout import at, stream_rollouts
 from l2world.models.base import WorldModel, copy_state
 
@@ -143,3 +145,71 @@ def diagnose_predictive(run, dataset, out, cfg: PredictiveConfig = PredictiveCon
                "k": list(range(1, cfg.k_max + 1)), "rows": rows}
     path = result_path(out, "predictive-coding", o.name, payload["dataset"], o.step, cfg.seed)
     return write_result(path, payload)
+
+
+def _arguments(p) -> None:
+    p.add_argument("--contexts", nargs="+", type=int, default=[10, 100, 1000], metavar="T")
+    p.add_argument("--k-max", type=int, default=8, help="offsets k = 1..K after o_T")
+    p.add_argument("--sequences", type=int, default=256, help="trajectories (default 256)")
+
+
+def _config(a) -> PredictiveConfig:
+    return PredictiveConfig(tuple(a.contexts), a.k_max, a.sequences, a.metric,
+                            a.batch_size or 64, a.seed)
+
+
+def plot_predictive(r: dict, path) -> None:
+    fig, (a, b) = panels(2, 5.2, 3.8)
+    ks = r["k"]
+    for row in r["rows"]:
+        for split in SPLIT_NAMES:
+            pts = [s.get(split) for s in row["summary"]]
+            if all(pts):
+                band(a, ks, [p["mean"] for p in pts], [p["ci"] for p in pts],
+                     label=f"T={row['T']} {split}")
+    a.axhline(0, color="k", lw=0.8)
+    a.set(xlabel="k (prediction of o_(T+k))", ylabel=f"delta {r['metric']} (replaced vs intact)",
+          title="loss after o_T is replaced")
+    a.legend(fontsize=7)
+    a.grid(True, alpha=0.3)
+    for row in r["rows"]:
+        e = np.array(row["replaced_error"], dtype=float)
+        for j, marker in ((0, "o"), (len(ks) - 1, "x")):
+            d = np.array(row["delta"][j], dtype=float)
+            c = row["correlation"][j]["pearson"]
+            b.scatter(e, d, s=8, marker=marker, alpha=0.6,
+                      label=f"T={row['T']} k={ks[j]} r={c:.2f}" if c is not None else
+                      f"T={row['T']} k={ks[j]}")
+    b.set(xscale="log", xlabel=f"{r['error_metric']} of the replaced frame",
+          ylabel=f"delta {r['metric']}", title="per sequence")
+    b.legend(fontsize=7)
+    b.grid(True, alpha=0.3)
+    fig.suptitle(f"Predictive coding: {label(r)} on {r['dataset']}")
+    save(fig, path)
+
+
+def table_predictive(results) -> list[str]:
+    rows = []
+    for r in results:
+        for x in r["rows"]:
+            cells = []
+            for j in (0, len(r["k"]) - 1):
+                s = x["summary"][j]
+                s = s.get("unseen") or s.get("seen")
+                c = x["correlation"][j]["pearson"]
+                cells += [cell(s["mean"], s["ci"]) if s else "",
+                          f"{c:.2f}" if c is not None else ""]
+            rows.append([label(r), r["dataset"], x["T"], *cells, x["correlation"][0]["n"]])
+    k = results[0]["k"][-1]
+    return md_table(["run", "dataset", "T", "delta k=1", "r k=1", f"delta k={k}", f"r k={k}",
+                     "sequences"], rows)
+
+
+register_diagnostic(Diagnostic(
+    name="predictive-coding", rank=40, title="predictive coding",
+    help="o_T replaced by the model's own prediction: the loss afterwards",
+    about="o_T replaced by the model's own prediction of it; the loss of the one-step "
+          "prediction of o_(T+k) afterwards (true frames fed from T+1 on) against the intact "
+          "run, and its correlation with the error of the replaced frame.",
+    add_arguments=_arguments, run=per_dataset(diagnose_predictive, _config),
+    plot=plot_predictive, table=table_predictive, combined=False))

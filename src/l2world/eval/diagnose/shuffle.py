@@ -27,6 +27,8 @@ import torch
 
 from l2world.eval.diagnose.common import (DiagnoseError, env_summary, header, loss, open_eval,
                                           pick_metric, result_path, write_result)
+from l2world.eval.diagnose.figures import SPLIT_NAMES, cell, label, loss_panels, md_table
+from l2world.eval.diagnose.registry import Diagnostic, per_dataset, register_diagnostic
 from l2world.eval.rollout import at
 from l2world.models.base import WorldModel
 
@@ -146,3 +148,59 @@ def diagnose_shuffle(run, dataset, out, cfg: ShuffleConfig = ShuffleConfig(), ch
                "n_trajectories": int(n), "rows": rows}
     path = result_path(out, "shuffle", o.name, payload["dataset"], o.step, cfg.seed)
     return write_result(path, payload)
+
+
+def _arguments(p) -> None:
+    p.add_argument("--fractions", nargs="+", type=float, default=[0.2, 0.5], metavar="F",
+                   help="fraction of the context's observations moved (default 0.2 0.5)")
+    p.add_argument("--contexts", nargs="+", type=int, default=[10, 100, 1000], metavar="T")
+    p.add_argument("--max-trajectories", type=int, default=0, help="0: all")
+    p.add_argument("--positions", type=int, default=8, metavar="P",
+                   help="scored windows per trajectory and T (default 8; 1: the prefix only)")
+
+
+def _config(a) -> ShuffleConfig:
+    return ShuffleConfig(tuple(a.fractions), tuple(a.contexts), a.metric, a.batch_size or 64,
+                         a.max_trajectories, a.seed, a.positions)
+
+
+def _curves(r):
+    for split in SPLIT_NAMES:
+        for f in sorted({row["fraction"] for row in r["rows"]}):
+            pts = [row for row in r["rows"] if row["fraction"] == f and split in row["loss"]]
+            if pts:
+                yield (f"{split} f={f:g}", [p["T"] for p in pts],
+                       [p["loss"][split]["mean"] for p in pts],
+                       [p["loss"][split]["ci"] for p in pts])
+
+
+def plot_shuffle(results, path) -> None:
+    loss_panels(results, path, _curves, "context length T", "lost to shuffling",
+                "Context shuffling")
+
+
+def table_shuffle(results) -> list[str]:
+    contexts = sorted({row["T"] for r in results for row in r["rows"]})
+    rows = []
+    for r in results:
+        for split in SPLIT_NAMES:
+            for f in sorted({row["fraction"] for row in r["rows"]}):
+                cells = {row["T"]: row["loss"][split] for row in r["rows"]
+                         if row["fraction"] == f and split in row["loss"]}
+                if cells:
+                    rows.append([label(r), r["dataset"], split, f"{f:g}"] + [
+                        cell(cells[T]["mean"], cells[T]["ci"]) if T in cells else ""
+                        for T in contexts])
+    return md_table(["run", "dataset", "split", "f"] + [f"T={T}" for T in contexts], rows)
+
+
+register_diagnostic(Diagnostic(
+    name="shuffle", rank=10, title="context shuffling",
+    help="context observations shuffled (actions in place): the loss vs T",
+    about="A fraction f of the first T-1 observations of a T-step context rotated among "
+          "themselves, actions in place; the loss of the one-step prediction that follows "
+          "against the intact context (positive = worse), at several windows per trajectory "
+          "(the first one the prefix o_1..o_T). Paper: the EL model loses more than the ER "
+          "model.",
+    add_arguments=_arguments, run=per_dataset(diagnose_shuffle, _config), plot=plot_shuffle,
+    table=table_shuffle))
