@@ -13,6 +13,7 @@ import pytest
 
 from l2world.data import format as fmt
 from l2world.data.format import FORMAT, DatasetError, ShardedDataset, write_shard
+from l2world.errors import L2WorldError
 from l2world.train.data import BatchLoader, gather, to_tensors
 
 T_LONG = 10_000
@@ -79,6 +80,26 @@ def test_batches_are_a_function_of_seed_and_step(small):
     # an epoch is a permutation: 12 trajectories, batches of 4
     seen = np.concatenate([a.make(s)["traj"] for s in range(3)])
     assert sorted(seen.tolist()) == list(range(12))
+
+
+def test_a_rank_reads_its_block_of_the_global_batch(small, monkeypatch):
+    """Rank r of 2 gets rows [2r, 2r + 2) of the global batch of 4 (trajectories and window
+    starts), and reads only those rows."""
+    import l2world.train.data as td
+    keys = ["frames", "traj"]
+    full = BatchLoader(small, keys, 4, 8, 50, seed=3)
+    read = []
+    orig = td.gather
+    monkeypatch.setattr(td, "gather",
+                        lambda ds, idx, *a: read.append(len(idx)) or orig(ds, idx, *a))
+    for rank in (0, 1):
+        part = BatchLoader(small, keys, 4, 8, 50, seed=3, rank=rank, world=2)
+        for step in (0, 4):
+            want, got = full.make(step), part.make(step)
+            assert all(np.array_equal(got[k], want[k][2 * rank:2 * rank + 2]) for k in keys)
+    assert read == [4, 2, 4, 2] * 2
+    with pytest.raises(L2WorldError, match="must divide"):
+        BatchLoader(small, keys, 5, 8, 50, seed=3, rank=0, world=2)
 
 
 def _gone(pid: int) -> bool:

@@ -72,16 +72,24 @@ class BatchLoader:
     uint8), and the seconds the caller waited for them. Window starts are uniform in
     [0, traj_len - seq_len]. ``workers > 0``: batches come from worker processes, prefetched
     ``workers * prefetch`` steps ahead, identical to ``make(step)``. Use as a context manager
-    (or call ``close``) so the workers are shut down on exit, error or Ctrl-C."""
+    (or call ``close``) so the workers are shut down on exit, error or Ctrl-C.
+
+    ``rank`` of ``world`` ranks (data parallelism): only this rank's contiguous block of
+    ``batch_size // world`` rows of the global batch is read, the rows (and window starts) it
+    would get by slicing the whole batch."""
 
     def __init__(self, ds: ShardedDataset, keys, batch_size: int, seq_len: int, traj_len: int,
-                 seed: int, workers: int = 0, prefetch: int = 2):
+                 seed: int, workers: int = 0, prefetch: int = 2, rank: int = 0, world: int = 1):
         if workers < 0 or prefetch < 1:
             raise L2WorldError(f"loader: workers must be >= 0 and prefetch >= 1, got "
                                f"{workers} and {prefetch}")
+        if not 0 <= rank < world or batch_size % world:
+            raise L2WorldError(f"loader: rank {rank} of {world} ranks with a global batch of "
+                               f"{batch_size} (must divide evenly)")
         self.ds, self.keys = ds, tuple(keys)
         self.batch_size, self.seq_len, self.traj_len, self.seed = batch_size, seq_len, traj_len, seed
         self.workers, self.prefetch = workers, prefetch
+        self.rank, self.world = rank, world
         self._procs: list = []
 
     def epoch_of(self, step: int) -> float:
@@ -93,7 +101,10 @@ class BatchLoader:
         if self.seq_len < self.traj_len:
             rng = np.random.default_rng([self.seed, 7, step])
             starts = rng.integers(0, self.traj_len - self.seq_len + 1, len(idx))
-        return gather(self.ds, idx, starts, self.seq_len, self.keys)
+        n = self.batch_size // self.world
+        rows = slice(self.rank * n, (self.rank + 1) * n)  # drawn for all ranks, read for one
+        return gather(self.ds, idx[rows], None if starts is None else starts[rows],
+                      self.seq_len, self.keys)
 
     def get(self, step: int) -> tuple[dict[str, np.ndarray], float]:
         t0 = time.perf_counter()
@@ -110,7 +121,7 @@ class BatchLoader:
         self._asked: set[int] = set()  # steps sent to workers and not yet answered
         self._ready: dict[int, dict] = {}
         args = (str(self.ds.root), self.keys, self.batch_size, self.seq_len, self.traj_len,
-                self.seed, os.getpid())
+                self.seed, self.rank, self.world, os.getpid())
         # a spawned child reads its thread counts at start, and inherits an ignored SIGINT
         # through exec, so a Ctrl-C that lands while it is still importing cannot kill it
         with _environ(ONE_THREAD), _sigint_ignored():
@@ -211,8 +222,9 @@ def _worker(args, tasks, results) -> None:
     results.cancel_join_thread()  # exit without flushing batches nobody will read
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
-    root, keys, batch_size, seq_len, traj_len, seed, parent = args
-    loader = BatchLoader(ShardedDataset(root), keys, batch_size, seq_len, traj_len, seed)
+    root, keys, batch_size, seq_len, traj_len, seed, rank, world, parent = args
+    loader = BatchLoader(ShardedDataset(root), keys, batch_size, seq_len, traj_len, seed,
+                         rank=rank, world=world)
     while True:
         try:
             step = tasks.get(timeout=2.0)

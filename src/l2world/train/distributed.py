@@ -1,12 +1,17 @@
 """Data parallelism under torchrun: the same ``l2world train`` command on N processes.
 
 Each rank builds the same model from the same seed (parameters are broadcast from rank 0 to be
-sure), takes its slice of every global batch (batches are a pure function of the step, so no
-sampler state is exchanged), and after the backward passes of all its segments the gradients
-are averaged over ranks in one flat all-reduce. paper: DistributedDataParallel; here: the same
+sure), reads only its block of rows of every global batch (batches are a pure function of the
+step, so no sampler state is exchanged: ``BatchLoader(rank=, world=)``), and after the
+backward passes of all its segments the gradients are averaged over ranks in one flat
+all-reduce. paper: DistributedDataParallel; here: the same
 all-reduce by hand, because block recurrence runs several backward passes per step and the
 model's ``loss`` is not its ``forward`` (DDP's hooks see only ``forward``). Only rank 0 writes
 the run directory. Backend: gloo on CPU, nccl on CUDA.
+
+A stop (SIGINT/SIGTERM) seen by any rank stops every rank after the same step: the flag is
+all-reduced (MAX) before each step (``any_rank``), since a rank that left the loop alone
+would leave the others waiting in their next all-reduce for ever.
 """
 
 from __future__ import annotations
@@ -14,7 +19,6 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 import torch.distributed as tdist
 
@@ -37,15 +41,13 @@ class Context:
         if self.active:
             tdist.barrier()
 
-    def shard(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """This rank's rows of a global batch."""
+    def any_rank(self, flag: bool) -> bool:
+        """True on every rank if ``flag`` is True on any (a collective: all ranks call it)."""
         if not self.active:
-            return batch
-        out = {}
-        for k, v in batch.items():
-            n = len(v) // self.world_size
-            out[k] = v[self.rank * n:(self.rank + 1) * n]
-        return out
+            return flag
+        t = torch.tensor([int(flag)], device=self.device)
+        tdist.all_reduce(t, op=tdist.ReduceOp.MAX)
+        return bool(t.item())
 
     def broadcast_parameters(self, model: torch.nn.Module) -> None:
         if self.active:
@@ -69,8 +71,14 @@ class Context:
             i += n
         return float(flat[-1])
 
-    def close(self) -> None:
+    def close(self, clean: bool = True) -> None:
+        """Tear the process group down (idempotent). ``clean``: after a barrier, so that no
+        rank shuts its connections while a peer still finishes the last collective (a rank
+        that left early made gloo abort the other with "terminate called without an active
+        exception"); on an error path no barrier, since the peers may never reach it."""
         if self.active and tdist.is_initialized():
+            if clean:
+                tdist.barrier()
             tdist.destroy_process_group()
 
 

@@ -85,6 +85,13 @@ def train(cfg: RunConfig, dataset: str | Path, out: str | Path, progress: bool =
     spec = spec_of(ds.manifest, str(ds_dir / "manifest.json"))
     get_model(cfg.model_name).check_spec(spec, "train")
     ctx = dist.setup(cfg.runtime.device)
+    try:
+        return _checked_train(cfg, ds, ds_dir, spec, out, ctx, progress, on_step)
+    finally:
+        ctx.close(clean=False)  # after an error (a no-op after _train's clean close)
+
+
+def _checked_train(cfg, ds, ds_dir, spec, out, ctx, progress, on_step) -> Path:
     opt_cfg, data_cfg = cfg.optim, cfg.data
     traj_len = int(ds.manifest["config"]["traj_len"])
     seq_len = data_cfg.seq_len or traj_len
@@ -149,7 +156,8 @@ def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step
     amp = cfg.runtime.autocast == "bf16" or (cfg.runtime.autocast == "auto"
                                               and device.type == "cuda")
     loader = BatchLoader(ds, model.train_keys, opt_cfg.batch_size, seq_len, traj_len,
-                         opt_cfg.seed, data_cfg.loader_workers, data_cfg.prefetch)
+                         opt_cfg.seed, data_cfg.loader_workers, data_cfg.prefetch,
+                         rank=ctx.rank, world=ctx.world_size)
     writer = None
     if ctx.is_main:
         from torch.utils.tensorboard import SummaryWriter  # slow import; only when training
@@ -157,12 +165,12 @@ def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step
     bar = tqdm(total=total, initial=step, desc=f"train {out.name}", unit="step",
                disable=not (progress and ctx.is_main), dynamic_ncols=True)
     acc = {"tokens": 0, "data_s": 0.0, "step_s": 0.0, "n": 0}
-    t_last = time.perf_counter()
+    t_last, stopped = time.perf_counter(), False
     with StopFlag() as stop, loader, open(log_path, "a") if ctx.is_main else _Null() as log, bar:
-        while step < total and not stop.set:
+        while step < total and not (stopped := ctx.any_rank(stop.set)):
             t0 = time.perf_counter()
-            batch, wait = loader.get(step)
-            b = to_tensors(ctx.shard(batch), device)
+            batch, wait = loader.get(step)  # this rank's rows
+            b = to_tensors(batch, device)
             for g in opt.param_groups:
                 g["lr"] = lr_at(opt_cfg, step, total)
             with torch.autocast(device.type, torch.bfloat16, enabled=amp):
@@ -202,12 +210,12 @@ def _train(cfg, ds, ds_dir, spec, out, ctx, traj_len, seq_len, progress, on_step
                     save(out / "snapshots" / f"step-{step:07d}.pt")
             if on_step is not None:
                 on_step(step)
-        if stop.set and ctx.is_main:
+        if stopped and ctx.is_main:
             save(ckpt_path)
     if writer is not None:
         writer.close()
     ctx.close()
-    if stop.set:
+    if stopped:
         raise KeyboardInterrupt(f"stopped at step {step}; checkpoint saved, rerun to resume")
     return out
 
