@@ -93,6 +93,15 @@ def _train(a):
     print(f"run ready: {path}")
 
 
+def _size(text: str) -> int:
+    """argparse type of --max-bytes: '8G', '512M', '4096'."""
+    from l2world.eval.memory import parse_bytes
+    try:
+        return parse_bytes(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _evaluate(a):
     from l2world.eval.evaluate import evaluate
     for ds in a.dataset:
@@ -100,7 +109,7 @@ def _evaluate(a):
                         device=a.device, progress=not a.no_progress, restarts=a.restart,
                         threads=a.threads, contexts=a.contexts, horizons=a.horizons,
                         seed=a.seed, restart_t_min=a.restart_from,
-                        restart_stride=a.restart_stride)
+                        restart_stride=a.restart_stride, max_bytes=a.max_bytes)
         print(f"results: {path}")
 
 
@@ -227,7 +236,11 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--dataset", required=True, nargs="+", metavar="EVALDIR")
     e.add_argument("--out", required=True, metavar="RESULTS", help="results directory")
     e.add_argument("--checkpoint", help="a checkpoint file other than RUN/ckpt.pt")
-    e.add_argument("--batch-size", type=int, default=512, help="trajectories per batch")
+    e.add_argument("--batch-size", type=int, default=512,
+                   help="trajectories per batch (at most; --max-bytes may ask for fewer)")
+    e.add_argument("--max-bytes", type=_size, default=0, metavar="SIZE",
+                   help="memory budget of a batch, e.g. 8G, 512M (default: half the available "
+                   "RAM); trajectories are streamed in time chunks to fit it")
     e.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     e.add_argument("--threads", type=int, default=0,
                    help="torch threads (0: torch's default; 1 is faster on a busy machine)")

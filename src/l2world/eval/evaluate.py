@@ -10,6 +10,10 @@ o_{t-w+1..t} only), written as metric ``<metric>@w<w>``; w = 1 is the model at T
 that learns in context loses more the smaller w is; one that only uses the last frames does
 not. Cart-pole sets also get the best-matching error of every environment.
 
+Memory is bounded: trajectories are streamed in time chunks with the state carried, and the
+batch and chunk sizes are fitted to a byte budget (``max_bytes``, default half the available
+RAM; ``eval.memory``), so a set of 10K-step frame trajectories never has to be in memory whole.
+
 Results go to ``OUT/<run>__<dataset>__step<NNNNNNN>__seed<S>.parquet`` (one file per run,
 checkpoint step, dataset and eval seed, so an early and the final checkpoint never overwrite
 each other), written to a temporary name and renamed when complete, with the evaluation config
@@ -27,15 +31,14 @@ import torch
 from tqdm import tqdm
 
 from l2world.data.format import ShardedDataset, read_json, write_json_atomic
-from l2world.data.spec import spec_of
+from l2world.data.spec import env_table_of, spec_of
 from l2world.errors import L2WorldError
-from l2world.eval.results import ResultsWriter
-from l2world.eval.rollout import mask_invalid, stream_rollouts
+from l2world.eval import memory
+from l2world.eval.results import ResultsWriter, check_run_name
+from l2world.eval.rollout import Stream, at, stream_rollouts
 from l2world.models.base import WorldModel
 from l2world.train.data import gather, to_tensors
 from l2world.train.run import load_run
-
-ENV_KEYS = ("env_id", "task_id")  # per-trajectory env identifier, cart-pole then maze
 
 
 class EvalError(L2WorldError, ValueError):
@@ -49,7 +52,8 @@ class EvalConfig:
     restarts: tuple[int, ...] = ()  # w of the horizon control (metric <m>@w<w>)
     restart_t_min: int = 101  # restarted predictions at positions t >= this ...
     restart_stride: int = 10  # ... every this many steps
-    batch_size: int = 512  # trajectories per batch
+    batch_size: int = 512  # trajectories per batch (at most: max_bytes may ask for fewer)
+    max_bytes: int = 0  # budget of the batch's buffers (0: half the available RAM; eval.memory)
     seed: int = 0  # eval seed: part of the results key; seeds torch and numpy
     bme_transitions: int = 256  # cart-pole: transitions per env of the best-matching error
 
@@ -64,6 +68,9 @@ class EvalConfig:
         for key in ("restart_t_min", "restart_stride", "batch_size", "bme_transitions"):
             if getattr(self, key) < 1:
                 raise EvalError(f"evaluate {key} must be >= 1, got {getattr(self, key)}")
+        if self.max_bytes < 0:
+            raise EvalError(f"evaluate max_bytes must be >= 0 (0: automatic), got "
+                            f"{self.max_bytes}")
 
 
 @torch.no_grad()
@@ -104,9 +111,9 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
              checkpoint: str | Path | None = None, bme_transitions: int = 256,
              device: str = "cpu", progress: bool = True, restarts=(), restart_t_min: int = 101,
              restart_stride: int = 10, threads: int = 0, contexts=EvalConfig.contexts,
-             horizons=EvalConfig.horizons, seed: int = 0) -> Path:
+             horizons=EvalConfig.horizons, seed: int = 0, max_bytes: int = 0) -> Path:
     cfg = EvalConfig(contexts, horizons, restarts, restart_t_min, restart_stride, batch_size,
-                     seed, bme_transitions)
+                     max_bytes, seed, bme_transitions)
     run, out = Path(run), Path(out)
     if threads > 0:
         torch.set_num_threads(threads)
@@ -115,32 +122,34 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
     ds = ShardedDataset(dataset)
     spec = spec_of(ds.manifest, f"{dataset}/manifest.json")
     keys = list(model.eval_keys(spec))
-    env_key = next((k for k in ENV_KEYS if k in ds.keys), None)
+    env_key = env_table_of(ds.manifest, ds.root).key  # None: each trajectory its own env
     if ds.manifest.get("split") != "eval":
         print(f"note: {dataset} is a training set ({ds.manifest['name']}), evaluating anyway")
     name, train_set, ds_name = run.name, meta["dataset"]["name"], ds.manifest["name"]
     step = meta["checkpoint"]["step"]
     train_ids = set(read_json(run / "train_envs.json")["ids"])
+    check_run_name(out, name, run)  # results are keyed by the run's name
     path = results_path(out, name, ds_name, step, cfg.seed)
     writer = ResultsWriter(path, name, train_set, ds_name, step, cfg.seed)
     t0 = time.perf_counter()
     dev = next(model.parameters()).device
+    plan = _plan(model, ds, keys, cfg, dev)
     try:
-        for a in tqdm(range(0, len(ds), cfg.batch_size), desc=f"evaluate {name} on {ds_name}",
+        for a in tqdm(range(0, len(ds), plan.batch_size), desc=f"evaluate {name} on {ds_name}",
                       disable=not progress, dynamic_ncols=True):
-            idx = np.arange(a, min(a + cfg.batch_size, len(ds)))
-            b = gather(ds, idx, None, 0, keys + ([env_key] if env_key else []))
-            env = b.pop(env_key) if env_key else idx
-            x = model.prepare_inputs(to_tensors(b, dev))
-            _write_batch(writer, model, x, cfg, env, np.isin(env, list(train_ids)), idx)
-        info = {"model": name, "model_name": model.name, "train_set": train_set,
+            idx = np.arange(a, min(a + plan.batch_size, len(ds)))
+            env = gather(ds, idx, None, 0, [env_key])[env_key] if env_key else idx
+            _write_batch(writer, model, ds, keys, idx, cfg, plan.chunk, env,
+                         np.isin(env, list(train_ids)))
+        info = {"model": name, "run_dir": str(run.resolve()), "model_name": model.name,
+                "train_set": train_set,
                 "dataset": ds_name, "dataset_path": str(Path(dataset).resolve()),
                 "checkpoint": meta["checkpoint"], "n_trajectories": len(ds),
-                "config": asdict(cfg), "seconds": None}
+                "config": asdict(cfg), "memory": asdict(plan), "seconds": None}
         if ds.manifest.get("kind") == "cartpole":
             info.update(_cartpole_bme(ds, writer, run, cfg.bme_transitions))
         if ds.manifest.get("config", {}).get("view") == "topdown-raw":
-            info.update(_maze_references(ds, writer, spec, train_ids, cfg.batch_size))
+            info.update(_maze_references(ds, writer, spec, train_ids, plan.batch_size))
         writer.commit()
     except BaseException:
         writer.abort()
@@ -150,23 +159,72 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: 
     return path
 
 
-def _write_batch(writer: ResultsWriter, model: WorldModel, x: dict, cfg: EvalConfig,
-                 env: np.ndarray, seen: np.ndarray, idx: np.ndarray) -> None:
-    """The rows of one batch of trajectories: one-step (k = 1) at every t, forked k > 1 at
-    t = T in cfg.contexts, restarted one-step (metric <m>@w<w>) where asked."""
-    T = next(iter(x.values())).shape[1]
-    stream, forked = stream_rollouts(model, x, cfg.contexts, cfg.horizons)
-    forked = mask_invalid(forked, stream, cfg.contexts, cfg.horizons)
-    results = [(m, v, np.arange(T - 1) + 1, 1) for m, v in stream.items()]
-    ctx = np.array(cfg.contexts)
-    for i, k in enumerate(cfg.horizons):
-        if k > 1:
-            results += [(m, g[:, :, i], ctx, k) for m, g in forked.items()]
-    for w in cfg.restarts:
-        pos = restart_positions(T, w, cfg.restart_t_min, cfg.restart_stride)
-        if len(pos):
-            results += [(f"{m}@w{w}", v, pos + 1, 1)
-                        for m, v in restart_errors(model, x, w, pos).items()]
+def _trajectory_length(ds: ShardedDataset, keys) -> int:
+    shapes = [ds.manifest["shards"][0]["files"][k]["shape"] for k in keys]
+    return int(next(shape[1] for shape in shapes if len(shape) >= 2))
+
+
+def _plan(model: WorldModel, ds: ShardedDataset, keys, cfg: EvalConfig, dev) -> memory.Plan:
+    """Batch and chunk sizes under cfg.max_bytes, from the manifest and a two-step probe of
+    the model's state on one trajectory (its RNG draws undone, so results do not change)."""
+    L = _trajectory_length(ds, keys)
+    stored, floats = memory.step_bytes(ds.manifest, keys)
+    sizes = [0, 0]
+    if L >= 3:
+        with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
+            x = model.prepare_inputs(to_tensors(gather(ds, np.zeros(1, np.int64),
+                                                       np.zeros(1, np.int64), 3, keys), dev))
+            state = None
+            for t in range(2):
+                state = model.step(at(x, t), state)[1]
+                sizes[t] = _nbytes(state)
+    fp = memory.Footprint(L, stored, floats, sizes[0], max(0, sizes[1] - sizes[0]),
+                          max(cfg.restarts, default=1), max(cfg.horizons), cfg.restart_stride)
+    return memory.plan(fp, len(ds), cfg.batch_size, cfg.max_bytes or memory.default_max_bytes(),
+                       bool(cfg.restarts))
+
+
+def _nbytes(state) -> int:
+    if isinstance(state, torch.Tensor):
+        return state.numel() * state.element_size()
+    if isinstance(state, dict):
+        state = list(state.values())
+    return sum(_nbytes(s) for s in state) if isinstance(state, (list, tuple)) else 0
+
+
+def _write_batch(writer: ResultsWriter, model: WorldModel, ds: ShardedDataset, keys,
+                 idx: np.ndarray, cfg: EvalConfig, chunk: int, env: np.ndarray,
+                 seen: np.ndarray) -> None:
+    """The rows of one batch of trajectories, streamed ``chunk`` steps at a time: one-step
+    (k = 1) at every t, restarted one-step (metric <m>@w<w>) where asked, and once the stream
+    is through, forked k > 1 at t = T in cfg.contexts."""
+    L = _trajectory_length(ds, keys)
+    stream = Stream(model, len(idx), L, cfg.contexts, cfg.horizons)
+    lookback = max(cfg.restarts, default=1) - 1
+    dev = next(model.parameters()).device
+    for a in range(0, L - 1, chunk):
+        e = min(a + chunk, L - 1)
+        lo, hi = max(0, a - lookback), min(L, e + stream.lookahead)
+        b = gather(ds, idx, np.full(len(idx), lo), hi - lo, keys)
+        x = model.prepare_inputs(to_tensors(b, dev))
+        results = [(m, v, np.arange(a, e) + 1, 1) for m, v in stream.feed(x, lo, a, e).items()]
+        if e == L - 1:
+            ctx, forked = np.array(cfg.contexts), stream.forked(masked=True)
+            for i, k in enumerate(cfg.horizons):
+                if k > 1:
+                    results += [(m, g[:, :, i], ctx, k) for m, g in forked.items()]
+        for w in cfg.restarts:
+            pos = restart_positions(L, w, cfg.restart_t_min, cfg.restart_stride)
+            pos = pos[(pos >= a) & (pos < e)]
+            if len(pos):
+                results += [(f"{m}@w{w}", v, pos + 1, 1)
+                            for m, v in restart_errors(model, x, w, pos - lo).items()]
+        del x, b
+        _add_rows(writer, results, env, seen, idx)
+
+
+def _add_rows(writer: ResultsWriter, results, env, seen, idx) -> None:
+    """results [(metric, err [N, P], t [P], k)] -> rows where err is not NaN."""
     for metric, err, t, k in results:
         ok = ~np.isnan(err)
         grid = lambda v: np.broadcast_to(v, err.shape)[ok]  # noqa: E731

@@ -108,7 +108,7 @@ def train_command(meta: dict, run: Path) -> str:
 
 EVAL_FLAGS = {"contexts": "--contexts", "horizons": "--horizons", "restarts": "--restart",
               "restart_t_min": "--restart-from", "restart_stride": "--restart-stride",
-              "seed": "--seed", "batch_size": "--batch-size"}
+              "seed": "--seed", "batch_size": "--batch-size", "max_bytes": "--max-bytes"}
 
 
 def evaluate_command(info: dict, run: Path, results_dir: Path) -> tuple[str, dict]:
