@@ -50,7 +50,9 @@ def test_dry_run_cli_prints_every_stage_and_writes_json(tmp_path, plan):
 def test_every_plan_has_a_disk_plan(plan):
     stages, facts = pr.plan_stages(plan, timing=False)
     assert [s.kind for s in stages][:7] == ["generate"] * 7
-    assert all(s.disk_raw == s.disk_stored > 0 for s in stages)
+    compressed = dm.PLANS[plan].frame_store != "raw"  # tests/data/test_frame_store.py
+    assert all(s.disk_raw == s.disk_stored > 0 for s in stages
+               if not (compressed and s.kind == "generate"))
     if dm.PLANS[plan].view != "topdown-raw":
         assert {"vae", "encode"} <= {s.kind for s in stages}
 

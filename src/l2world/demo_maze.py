@@ -82,6 +82,7 @@ class MazeDemoPlan:
     model_presets: tuple[str, ...]
     model_set: tuple[str, ...]  # overrides of the model preset (key=value)
     window: int = 8  # top-down views: cells per side of the window
+    frame_store: str = "raw"  # first-person: how frames are stored (data.frame_store)
     restarts: tuple[int, ...] = (1, 10, 100)  # the horizon control's w
     restart_from: int = 101  # positions t >= this get the control
     shuffle_contexts: tuple[int, ...] = (100, 500)
@@ -116,7 +117,8 @@ PLANS = {
                                 shuffle_contexts=(10, 20),
                                 strips=StripsConfig(t=(1, 20), k=4, n=2, search=4)),
     "paper": MazeDemoPlan("first-person", 15, 32_768, 128, 10_000, 1000, 320_000_000, 128,
-                          "maze-paper", 0, "l2world-image", ("maze-paper",), ()),
+                          "maze-paper", 0, "l2world-image", ("maze-paper",), (),
+                          frame_store="zstd"),  # 15.7 TB raw per set, ~4x less stored
 }
 NOT_SHOWN_NOTE = ("This is the CPU rung (docs/results.md: why, and what was tried); the "
                   "larger preset, `l2world demo maze --plan paper` (first-person 128 x 128 "
@@ -290,7 +292,7 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     if topdown:
         gen = functools.partial(generate_topdown, view=p.view, window=p.window)
     else:
-        gen = generate_maze
+        gen = functools.partial(generate_maze, frame_store=p.frame_store)
     names, evals = set_names(p)
     data = {k: gen(n, out / "data" / k, seed=seed, workers=workers,
                    resolution=None if p.view == "topdown-raw" else p.resolution,

@@ -111,6 +111,10 @@ def figures() -> dict[str, Figure]:
         "report_bytes": Figure(1_843_991, "B", "measured: du -sb report/ of l2world demo maze "
                                "--plan tiny, this 2-core CPU"),
         "report_s": Figure(6, "s", "measured: docs/results.md, 'l2world demo maze', report 6 s"),
+        "frame_store_ratio": Figure(4.15, "x (raw / zstd-3 frames, 128 px)",
+                                    "measured: 100K first-person frames at 128 px, 4.92 GB raw, "
+                                    "1.18 GB as --frame-store zstd (docs/maze-datasets.md, "
+                                    "Frame store)"),
     }
 
 
@@ -293,11 +297,14 @@ def plan_stages(plan: str = "cpu", scale: float = 1.0, overrides=(), seed: int =
     for k, n in {**names, **evals}.items():
         lay = layouts[k] = set_layout(n)
         b = store_bytes(lay, ob, p.view)
+        stored = b if p.frame_store == "raw" or p.view != "first-person" else store_bytes(
+            lay, ob / fig["frame_store_ratio"].value, p.view)
         shard = lay["shard_traj"] * lay["traj_len"] * (ob + 14)
-        stages.append(Stage(f"generate {k}", "generate", f"data/{k}", "cpu", lay["frames"], b, b,
-                            int(base + gen_par * (base + 2.5 * shard)),
+        stages.append(Stage(f"generate {k}", "generate", f"data/{k}", "cpu", lay["frames"], b,
+                            stored, int(base + gen_par * (base + 2.5 * shard)),
                             seconds=lay["frames"] * per_frame / gen_par,
-                            sources=[gen_src, "base_rss"]))
+                            sources=[gen_src, "base_rss"] + (["frame_store_ratio"] if stored != b
+                                                             else [])))
 
     # 2. VAE and latents (frame plans)
     if p.view == "topdown-raw":

@@ -27,7 +27,8 @@ def add_bench_args(parser) -> None:
     add("--threads", type=ints, metavar="N,N",
         help="gsa, model: torch thread counts (gsa 1, model 1,2)")
     add("--variants", type=lambda text: tuple(text.split(",")), metavar="NAME,NAME",
-        help="gsa: chunk,chunk-exact,naive,fla-naive,fla,sdpa (default all)")
+        help="gsa: chunk,chunk-exact,naive,fla-naive,fla,sdpa (default all); frame-store: "
+        "candidates whose name holds one of these (default all)")
     add("--device", help="gsa, model: torch device, e.g. cuda (default cpu)")
     add("--compile", dest="compile_gsa", action="store_true",
         help="gsa: also time torch.compile of gsa_chunk (minutes of compiling)")
@@ -40,7 +41,8 @@ def add_bench_args(parser) -> None:
         "recall levers; default cpu,maze-cpu)")
     add("--no-world-models", action="store_true",
         help="model: skip L2World vs the dreamer / nwm baselines at the CPU presets")
-    add("--dataset", metavar="DIR", help="stage2: the dataset to train on (e.g. a latent store)")
+    add("--dataset", metavar="DIR", help="stage2: the dataset to train on (e.g. a latent store); "
+        "frame-store: a first-person frame set")
     add("--model", help="stage2: registered world model (default from the dataset)")
     add("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE", help="stage2: config overrides")
 

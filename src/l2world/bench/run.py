@@ -126,6 +126,12 @@ def run_bench(what: str, args) -> dict:
     elif what == "model":
         from l2world.bench.model import bench_model_from_args
         result.update(bench_model_from_args(args))
+    elif what == "frame-store":
+        from l2world.bench.frame_store import bench_frame_store
+        if not args.dataset:
+            from l2world.config import ConfigError
+            raise ConfigError("bench frame-store: --dataset DIR (a first-person set) is required")
+        result.update(bench_frame_store(args.dataset, names=args.variants))
     elif what == "stage2":
         from l2world.bench.stage2 import bench_stage2
         if not args.dataset:

@@ -82,11 +82,15 @@ def write_shard(root: Path, index: int, arrays: dict[str, np.ndarray]) -> dict:
     files = {}
     n = None
     for key, arr in arrays.items():
-        arr = np.ascontiguousarray(arr)
+        if not hasattr(arr, "write_into"):  # else stored by its own writer (data.frame_store)
+            arr = np.ascontiguousarray(arr)
         if n is None:
             n = int(arr.shape[0])
         elif arr.shape[0] != n:
             raise ValueError(f"shard {index}: key {key!r} has {arr.shape[0]} rows, expected {n}")
+        if hasattr(arr, "write_into"):
+            files[key] = arr.write_into(tmp, key)
+            continue
         path = tmp / f"{key}.npy"
         np.save(path, arr, allow_pickle=False)
         files[key] = {"shape": list(arr.shape), "dtype": arr.dtype.str, "sha256": sha256_file(path)}
@@ -189,6 +193,21 @@ def open_npy(path: Path, meta: dict) -> np.ndarray:
     return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=tuple(shape))
 
 
+def shard_file(folder: Path, key: str, meta: dict) -> Path:
+    """The file of ``key`` in a shard folder: ``KEY.npy``, or what its entry names (a
+    compressed store, ``data.frame_store``)."""
+    return folder / meta.get("file", f"{key}.npy")
+
+
+def open_shard_file(folder: Path, key: str, meta: dict):
+    """The array of ``key`` in a shard folder: a memory map (``open_npy``), or for a
+    compressed store a ``data.frame_store.ChunkedArray`` indexed the same way."""
+    if "codec" in meta:
+        from l2world.data.frame_store import open_stored
+        return open_stored(shard_file(folder, key, meta), meta)
+    return open_npy(shard_file(folder, key, meta), meta)
+
+
 def require_finite(values: np.ndarray, path: Path) -> np.ndarray:
     """``values`` (read from ``path``) unchanged, or a DatasetError if a float is NaN or inf."""
     if values.dtype.kind == "f" and not np.isfinite(values).all():
@@ -273,12 +292,13 @@ class ShardedDataset:
             if key not in entry["files"]:
                 raise KeyError(f"{self.root / entry['name']}: no key {key!r}; "
                                f"keys: {', '.join(entry['files'])}")
-            arrays[key] = open_npy(self.root / entry["name"] / f"{key}.npy",
-                                   entry["files"][key])
+            arrays[key] = open_shard_file(self.root / entry["name"], key, entry["files"][key])
         return arrays[key]
 
     def path(self, shard: _Shard, key: str) -> Path:
-        return self.root / shard.name / f"{key}.npy"
+        index = int(np.searchsorted(self._starts, shard.start, side="right")) - 1
+        return shard_file(self.root / shard.name, key,
+                          self.manifest["shards"][index]["files"].get(key, {}))
 
     def __getstate__(self):  # picklable: maps are reopened on demand
         state = self.__dict__.copy()

@@ -13,6 +13,7 @@ On-disk format: `data.format`; layout and schema: docs/maze-datasets.md.
 from __future__ import annotations
 
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dat
                                  write_json_atomic)
 from l2world.data.maze_sets import (MAZE_SIZE, SETS, MazeSetSpec, _name_key, custom_name,
                                     eval_name, get_spec, make_task, overlap_with_training_sets)
+from l2world.data.frame_store import DEFAULT_CHUNK, encode_keys, parse_store, store_name
 from l2world.data.parts import parse_part, part_file, part_range, write_part
 from l2world.data.pool import shard_ranges, write_shards
 from l2world.data.spec import maze_spec
@@ -88,9 +90,11 @@ def trajectory_rng(spec: MazeSetSpec, seed: int, i: int) -> np.random.Generator:
 
 
 def generate_shard(name: str, seed: int, scale: float, resolution: int, texture_filter: str,
-                   start: int, stop: int) -> dict[str, np.ndarray]:
+                   start: int, stop: int, frame_store: str | None = None
+                   ) -> dict[str, np.ndarray]:
     """Trajectories [start, stop) of set ``name``; trajectory i depends only on (set, seed,
-    scale, resolution, texture_filter, i)."""
+    scale, resolution, texture_filter, i). ``frame_store``: frames stored raw (None) or
+    compressed (``data.frame_store``)."""
     spec = get_spec(name)
     _, traj_len = spec.sizes(scale)
     env_index = np.arange(start, stop) % spec.n_envs
@@ -99,7 +103,7 @@ def generate_shard(name: str, seed: int, scale: float, resolution: int, texture_
     data = rollout(tasks, rngs, traj_len, resolution, texture_filter)
     data["env_index"] = env_index.astype(np.int32)
     data["task_id"] = np.array([t.task_id for t in tasks], dtype="<U16")
-    return data
+    return encode_keys(data, parse_store(frame_store))
 
 
 def describe(spec: MazeSetSpec, seed: int, scale: float, resolution: int) -> dict:
@@ -133,11 +137,12 @@ def shard_count(name: str, scale: float = 1.0, shard_frames: int = SHARD_FRAMES)
 def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                   workers: int = 1, resolution: int | None = None, progress: bool = True,
                   shard_frames: int = SHARD_FRAMES, texture_filter: str = "mip",
-                  part: tuple[int, int] | None = None) -> Path:
+                  part: tuple[int, int] | None = None, frame_store: str = "raw") -> Path:
     """Generate the named maze set into `out` (resumable, same bytes for any `workers` or
     shard size). `texture_filter`: the renderer's ("mip" or "nearest", recorded in the
     request, so a set is never resumed in the other mode). `part` (I, N): write only part I of
-    N, to be joined by `data.parts.join_parts` into the bytes of a single run."""
+    N, to be joined by `data.parts.join_parts` into the bytes of a single run. `frame_store`:
+    "raw" (.npy) or "zstd[-LEVEL]" (compressed chunks along time, `data.frame_store`)."""
     spec = get_spec(name)
     if not (scale > 0 and np.isfinite(scale)):
         raise DatasetError(f"--scale must be a positive number, got {scale}")
@@ -159,12 +164,18 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
                "env_set": spec.env_source, "maze_size": spec.maze_size}
     if texture_filter != "nearest":  # absent = nearest: sets from before the option resume
         request["texture_filter"] = texture_filter
+    store = parse_store(frame_store)
+    if store is not None:  # absent = raw: raw sets keep their bytes and resume as before
+        request["frame_store"] = info["frame_store"] = store_name(store)
+        request["frame_chunk"] = info["frame_chunk"] = DEFAULT_CHUNK
     if begin_dataset(root, request, mine) or (part and (root / part_file(part)).exists()):
         return root
 
     overlap = write_tasks(root, spec, seed)
 
-    shards, seconds = write_shards(root, generate_shard,
+    make = generate_shard if store is None else partial(generate_shard,
+                                                        frame_store=store_name(store))
+    shards, seconds = write_shards(root, make,
                                    (name, seed, scale, resolution, texture_filter),
                                    info["n_trajectories"], shard_traj, info["traj_len"],
                                    workers, progress, desc=f"generate {name}", unit="frame",
@@ -217,4 +228,5 @@ def generate_maze_from_args(args) -> Path:
                          workers=args.workers, resolution=args.resolution,
                          progress=not args.no_progress,
                          texture_filter=getattr(args, "texture_filter", "mip"),
-                         part=parse_part(getattr(args, "part", None)))
+                         part=parse_part(getattr(args, "part", None)),
+                         frame_store=getattr(args, "frame_store", None) or "raw")

@@ -23,8 +23,8 @@ import re
 import shutil
 from pathlib import Path
 
-from l2world.data.format import (DatasetError, read_json, sha256_file, shard_name,
-                                 write_json_atomic)
+from l2world.data.format import (DatasetError, read_json, sha256_file, shard_file,
+                                 shard_name, write_json_atomic)
 
 RUN_FIELDS = ("generation_seconds", "workers")
 """Manifest fields that describe the run, not the data: a join sums them over the parts."""
@@ -130,7 +130,7 @@ def _verify_shard(d: Path, entry: dict) -> None:
     if stored != entry:
         raise DatasetError(f"{folder}/checksums.json: differs from its part file's entry")
     for key, meta in entry["files"].items():
-        path = folder / f"{key}.npy"
+        path = shard_file(folder, key, meta)  # KEY.npy, or a compressed store's file
         if not path.exists() or sha256_file(path) != meta["sha256"]:
             raise DatasetError(f"{path}: missing or checksum mismatch")
 

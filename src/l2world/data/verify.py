@@ -3,7 +3,9 @@
 Opening a set (``ShardedDataset``) reads only its manifest and checks each file's header and
 size when a reader first touches it. This reads every byte: for every shard file of the
 manifest, its presence, header and size (``open_npy``), its sha256 against the manifest, and
-that float keys hold no NaN or infinity. The first bad file is named in a ``DatasetError``.
+that float keys hold no NaN or infinity; a compressed frame store (``data.frame_store``) also
+has every chunk decoded and the decoded bytes checked against their sha256. The first bad file
+is named in a ``DatasetError``.
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ import numpy as np
 from tqdm import tqdm
 
 from l2world.data.format import (DatasetError, ShardedDataset, open_npy, require_finite,
-                                 sha256_file)
+                                 sha256_file, shard_file)
+from l2world.data.frame_store import is_stored, verify_stored
 
 ROWS_PER_CHECK = 64  # trajectories read at once by the finiteness check: bounded memory
 
@@ -31,13 +34,18 @@ def verify_dataset(root: str | Path, progress: bool = True) -> dict:
     Raises ``DatasetError`` naming the first missing, truncated, corrupt or non-finite file."""
     ds = ShardedDataset(root)
     entries = ds.manifest["shards"]
-    files = [(ds.root / e["name"] / f"{k}.npy", meta) for e in entries
+    files = [(shard_file(ds.root / e["name"], k, meta), meta) for e in entries
              for k, meta in e["files"].items()]
     total = 0
     bar = tqdm(total=len(files), unit="file", desc=f"verify {ds.root.name}",
                disable=not progress, dynamic_ncols=True)
     with bar:
         for path, meta in files:
+            if is_stored(meta):  # compressed: file sha256, then every chunk decoded and hashed
+                verify_stored(path, meta)
+                total += path.stat().st_size
+                bar.update(1)
+                continue
             arr = open_npy(path, meta)
             if sha256_file(path) != meta["sha256"]:
                 raise DatasetError(f"{path}: checksum mismatch (corrupt or truncated shard file)")
