@@ -12,6 +12,7 @@ from l2world.cli_help import model_names_help
 
 # generate flags that belong to some families only: {flag: families that take it}
 _FAMILY_FLAGS = {"view": ("maze",), "window": ("maze",), "part": ("maze",),
+                 "frame_store": ("maze",),
                  "behaviour": ("maze",),
                  "texture_filter": ("maze",), "maze_size": ("maze",),
                  "eval_homogeneous_of": ("maze",), "eval_seen_of": ("maze", "miniworld"),
@@ -30,6 +31,9 @@ def _refuse_foreign_flags(a) -> None:
     if a.kind == "maze" and a.window is not None and not (a.view or "").startswith("topdown"):
         raise DatasetError("generate maze: --window applies to the top-down views only "
                            "(--view topdown or topdown-raw)")
+    if a.kind == "maze" and a.frame_store not in (None, "raw") and (a.view or "").startswith(
+            "topdown"):
+        raise DatasetError("generate maze: --frame-store applies to first-person frames only")
 
 
 def _generate(a):
@@ -192,6 +196,9 @@ def parser() -> argparse.ArgumentParser:
                    help="maze: texture lookup, mip (filtered, default) or nearest (unfiltered)")
     g.add_argument("--part", metavar="I/N", help="maze: write only part I of N (1-based), "
                    "joined by `l2world join`")
+    g.add_argument("--frame-store", metavar="STORE", help="maze, first-person: raw (.npy, "
+                   "default) or zstd[-LEVEL] (chunks along time, ~4x smaller at 128 px; "
+                   "docs/maze-datasets.md#frame-store---frame-store-zstd)")
     g.add_argument("--engine", choices=["local", "ray"], default="local",
                    help="maze: local (this machine, --workers processes) or ray (one Ray task "
                    "of --workers CPUs per part, then join; needs the cluster extra)")
@@ -315,7 +322,7 @@ def parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks; print and write JSON")
     b.add_argument("what", choices=["generate", "gsa", "train", "maze", "maze-generate", "model",
-                                       "vae", "stage2"])
+                                       "vae", "stage2", "frame-store"])
     b.add_argument("--out", help="write the JSON here")
     b.add_argument("--scale", type=float, default=1.0, help="generate: dataset scale")
     b.add_argument("--workers", type=int, default=2, help="generate: workers")
