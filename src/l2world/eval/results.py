@@ -10,8 +10,10 @@ step and seed -1 and k = 1 (k = -1 for per-env rows).
 
 from __future__ import annotations
 
+import glob
 import gzip
 import io
+import json
 import os
 from pathlib import Path
 
@@ -111,6 +113,23 @@ class ResultsWriter:
         if self.writer is not None:
             self.writer.close()
         self.tmp.unlink(missing_ok=True)
+
+
+def check_run_name(out: Path, name: str, run: Path) -> None:
+    """Refuse results of ``run`` in ``out`` under the name ``name`` when ``out`` holds results
+    of another run directory of that name that still exists: results files are keyed by the
+    run's name (``<run>__<dataset>__step...``), so the second would overwrite the first's. The
+    run of each file is the ``run_dir`` of its ``.json`` (files written before it: any run)."""
+    run = str(Path(run).resolve())
+    for info in Path(out).glob(f"{glob.escape(name)}__*.json"):
+        try:
+            meta = json.loads(info.read_text())
+        except (OSError, ValueError):  # being written, or not a results file's
+            continue
+        other = meta.get("run_dir") if meta.get("model") == name else None
+        if other and other != run and Path(other).is_dir():
+            raise ResultsError(f"{out}: holds results of another run named {name!r} "
+                               f"({other}); evaluate {run} into another --out")
 
 
 def write_rows(path: Path, model: str, train_set: str, dataset: str, env_id, seen, trajectory,
