@@ -11,12 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from l2world import __version__
 from l2world.data import cartpole
-from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset, read_json,
-                                 write_json_atomic)
-from l2world.data.pool import write_shards
-from l2world.data.spec import cartpole_spec
+from l2world.data.format import FORMAT, SCHEMA_VERSION, DatasetError, read_json
+from l2world.data.spec import CARTPOLE_ENV_TABLE, cartpole_spec
+from l2world.data.writer import DatasetWriter
 
 SHARD_TRAJ = 2048  # trajectories per shard: 410K steps, ~9 MB
 
@@ -30,45 +28,28 @@ def generate_cartpole(name: str, out: str | Path, scale: float = 1.0, seed: int 
         raise DatasetError(f"--scale must be a positive number, got {scale}")
     if workers < 1:
         raise DatasetError(f"--workers must be >= 1, got {workers}")
-    root = Path(out)
     info = cartpole.describe(spec, seed, scale)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "cartpole",
                "name": name, "seed": seed, "scale": scale, "shard_traj": shard_traj,
                "seeding": "per-trajectory"}  # sets of the per-shard scheme are not resumed
-    if begin_dataset(root, request):
-        return root
+    w = DatasetWriter(out, request, "cartpole", name, spec.split, CARTPOLE_ENV_TABLE)
+    if w.begin():
+        return w.root
 
     table = cartpole.env_table(spec, seed)
     ids = cartpole.env_ids(table)
     envs = [{"index": i, "id": int(e), **dict(zip(("gravity", "masscart", "masspole", "length"),
                                                   map(float, p)))}
             for i, (e, p) in enumerate(zip(ids, table))]
-    scope = cartpole.get_spec(spec.env_source).scope
-    write_json_atomic(root / "envs.json", {"scope": scope, "envs": envs})
+    w.write_env_table({"scope": cartpole.get_spec(spec.env_source).scope, "envs": envs})
     overlap = cartpole.overlap_with_training_sets(ids, seed)
     if spec.unseen and any(overlap.values()):
         raise DatasetError(f"{name}: environments overlap a training set: {overlap}")
 
-    shards, seconds = write_shards(root, cartpole.generate_shard, (name, seed, scale),
-                                   info["n_trajectories"], shard_traj, cartpole.TRAJ_LEN,
-                                   workers, progress, desc=f"generate {name}")
-    manifest = {
-        "format": FORMAT,
-        "schema_version": SCHEMA_VERSION,
-        "kind": "cartpole",
-        "name": name,
-        "split": spec.split,
-        "l2world_version": __version__,
-        "config": info,
-        "envs_file": "envs.json",
-        "env_overlap_with_training_sets": overlap,
-        "spec": cartpole_spec().to_dict(),
-        "shards": shards,
-        "generation_seconds": round(seconds, 3),
-        "workers": workers,
-    }
-    write_json_atomic(root / "manifest.json", manifest)
-    return root
+    w.write_shards(cartpole.generate_shard, (name, seed, scale), info["n_trajectories"],
+                   shard_traj, cartpole.TRAJ_LEN, workers, progress, desc=f"generate {name}")
+    return w.finish(info, cartpole_spec(), {"envs_file": CARTPOLE_ENV_TABLE.file,
+                                            "env_overlap_with_training_sets": overlap})
 
 
 def load_env_table(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -18,15 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from l2world import __version__
-from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
-                                 write_json_atomic)
+from l2world.data.format import FORMAT, SCHEMA_VERSION, DatasetError
 from l2world.data.maze_sets import (MAZE_SIZE, SETS, MazeSetSpec, _name_key, custom_name,
                                     eval_name, get_spec, make_task, overlap_with_training_sets)
 from l2world.data.frame_store import DEFAULT_CHUNK, encode_keys, parse_store, store_name
-from l2world.data.parts import parse_part, part_file, part_range, write_part
-from l2world.data.pool import shard_ranges, write_shards
-from l2world.data.spec import maze_spec
+from l2world.data.parts import parse_part, part_range
+from l2world.data.pool import shard_ranges
+from l2world.data.spec import TASK_ENV_TABLE, maze_spec
+from l2world.data.writer import DatasetWriter
 from l2world.envs.maze.oracle import BatchOracle, behaviour_action
 from l2world.envs.maze.task import MazeTask, free_cells
 from l2world.envs.maze.textures import TEXTURE_FILTERS
@@ -115,16 +114,17 @@ def describe(spec: MazeSetSpec, seed: int, scale: float, resolution: int) -> dic
             "maze_size": spec.maze_size, "noise_range": list(NOISE_RANGE)}
 
 
-def write_tasks(root: Path, spec: MazeSetSpec, seed: int) -> dict[str, int]:
-    """Write the set's tasks.json; returns its env overlap with the training sets (refused for
-    an unseen set that overlaps). Shared by every view of the maze sets."""
+def write_tasks(w: DatasetWriter, spec: MazeSetSpec, seed: int) -> dict:
+    """Write the set's tasks.json; returns the manifest's facts: the table's file and the env
+    overlap with the training sets (refused for an unseen set that overlaps). Shared by every
+    view of the maze sets."""
     tasks = [make_task(seed, spec.env_source, e, spec.maze_size) for e in range(spec.n_envs)]
-    write_json_atomic(root / "tasks.json", {"env_set": spec.env_source, "tasks": [
+    w.write_env_table({"env_set": spec.env_source, "tasks": [
         {"index": e, **t.to_dict()} for e, t in enumerate(tasks)]})
     overlap = overlap_with_training_sets(spec, seed, [t.task_id for t in tasks])
     if spec.unseen and any(overlap.values()):
         raise DatasetError(f"{spec.name}: environments overlap a training set: {overlap}")
-    return overlap
+    return {"tasks_file": w.envs.file, "env_overlap_with_training_sets": overlap}
 
 
 def shard_count(name: str, scale: float = 1.0, shard_frames: int = SHARD_FRAMES) -> int:
@@ -154,7 +154,6 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
     resolution = int(resolution or spec.resolution)
     if not 32 <= resolution <= 512:
         raise DatasetError(f"--resolution must lie in [32, 512], got {resolution}")
-    root = Path(out)
     info = describe(spec, seed, scale, resolution)
     info["texture_filter"] = texture_filter
     shard_traj = max(1, shard_frames // info["traj_len"])
@@ -168,30 +167,18 @@ def generate_maze(name: str, out: str | Path, scale: float = 1.0, seed: int = 0,
     if store is not None:  # absent = raw: raw sets keep their bytes and resume as before
         request["frame_store"] = info["frame_store"] = store_name(store)
         request["frame_chunk"] = info["frame_chunk"] = DEFAULT_CHUNK
-    if begin_dataset(root, request, mine) or (part and (root / part_file(part)).exists()):
-        return root
+    w = DatasetWriter(out, request, "maze", name, spec.split, TASK_ENV_TABLE, part, mine)
+    if w.begin():
+        return w.root
 
-    overlap = write_tasks(root, spec, seed)
+    facts = write_tasks(w, spec, seed)
 
     make = generate_shard if store is None else partial(generate_shard,
                                                         frame_store=store_name(store))
-    shards, seconds = write_shards(root, make,
-                                   (name, seed, scale, resolution, texture_filter),
-                                   info["n_trajectories"], shard_traj, info["traj_len"],
-                                   workers, progress, desc=f"generate {name}", unit="frame",
-                                   only=mine)
-    manifest = {
-        "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
-        "split": spec.split, "l2world_version": __version__, "config": info,
-        "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
-        "spec": maze_spec(resolution).to_dict(), "shards": shards,
-        "generation_seconds": round(seconds, 3), "workers": workers,
-    }
-    if part is not None:
-        write_part(root, part, request, mine, manifest)
-    else:
-        write_json_atomic(root / "manifest.json", manifest)
-    return root
+    w.write_shards(make, (name, seed, scale, resolution, texture_filter),
+                   info["n_trajectories"], shard_traj, info["traj_len"], workers, progress,
+                   desc=f"generate {name}", unit="frame")
+    return w.finish(info, maze_spec(resolution), facts)
 
 
 def maze_name_from_args(args) -> str:

@@ -23,15 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from l2world import __version__
-from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
-                                 open_npy, write_json_atomic)
+from l2world.data.format import FORMAT, SCHEMA_VERSION, DatasetError, open_npy
 from l2world.data.maze import (NOISE_RANGE, SHARD_FRAMES, describe, maze_name_from_args,
                                trajectory_rng, write_tasks)
 from l2world.data.maze_sets import get_spec, make_task
-from l2world.data.pool import write_shards
 from l2world.data.revisits import OLD_LAG, revisit_stats
-from l2world.data.spec import DataSpec, maze_spec
+from l2world.data.spec import TASK_ENV_TABLE, DataSpec, maze_spec
+from l2world.data.writer import DatasetWriter
 from l2world.envs.maze.task import MazeSamplerConfig, MazeTask, free_cells
 from l2world.envs.maze.textures import make_textures
 from l2world.envs.maze.topdown import (N_ACTIONS, TopDownView, distance_field4, next_action,
@@ -177,7 +175,6 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
     if resolution % window or TEXTURE_SIZE % (resolution // window) or resolution < window:
         raise DatasetError(f"--resolution {resolution}: the top-down view needs {window} x "
                            f"cell_px with cell_px dividing {TEXTURE_SIZE} (1, 2, 4, 8, ...)")
-    root = Path(out)
     info = {**describe(spec, seed, scale, resolution), "view": view, "window": window,
             "behaviour": behaviour}
     n_traj, traj_len = info["n_trajectories"], info["traj_len"]
@@ -189,22 +186,15 @@ def generate_topdown(name: str, out: str | Path, scale: float = 1.0, seed: int =
         request["window"] = window
     if behaviour != BEHAVIOUR:  # absent = tour: sets from before the option resume
         request["behaviour"] = behaviour
-    if begin_dataset(root, request):
-        return root
-    overlap = write_tasks(root, spec, seed)
-    shards, seconds = write_shards(root, generate_shard,
-                                   (name, seed, scale, resolution, view, window, behaviour),
-                                   n_traj, shard_traj, traj_len, workers, progress,
-                                   desc=f"generate {name} (top-down)", unit="frame")
-    write_json_atomic(root / "manifest.json", {
-        "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "maze", "name": name,
-        "split": spec.split, "l2world_version": __version__, "config": info,
-        "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
-        "spec": topdown_spec(view, resolution, window).to_dict(), "shards": shards,
-        "generation_seconds": round(seconds, 3), "workers": workers,
-        "revisits": set_revisits(root, shards, "obs" if view == "topdown-raw" else "frames"),
-    })
-    return root
+    w = DatasetWriter(out, request, "maze", name, spec.split, TASK_ENV_TABLE)
+    if w.begin():
+        return w.root
+    facts = write_tasks(w, spec, seed)
+    shards = w.write_shards(generate_shard, (name, seed, scale, resolution, view, window,
+                                             behaviour), n_traj, shard_traj, traj_len, workers,
+                            progress, desc=f"generate {name} (top-down)", unit="frame")
+    revisits = set_revisits(w.root, shards, "obs" if view == "topdown-raw" else "frames")
+    return w.finish(info, topdown_spec(view, resolution, window), facts, {"revisits": revisits})
 
 
 def set_revisits(root: Path, shards: list[dict], key: str) -> dict:

@@ -32,11 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from l2world import __version__
-from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, begin_dataset,
-                                 write_json_atomic)
-from l2world.data.pool import write_shards
-from l2world.data.spec import DataSpec
+from l2world.data.format import FORMAT, SCHEMA_VERSION, DatasetError
+from l2world.data.spec import TASK_ENV_TABLE, DataSpec
+from l2world.data.writer import DatasetWriter
 from l2world.envs.miniworld.env import (FORWARD, FORWARD_STEP, N_ACTIONS, VARIANTS, MiniWorldTask, layout_seed,
                                         name_key, open_task, place_agent, pose, variant_of_index)
 from l2world.envs.miniworld.oracle import Oracle, RoomGraph, goal_radius
@@ -216,27 +214,27 @@ def generate_miniworld(name: str, out: str | Path, seed: int = 0, resolution: in
                            f"got {resolution}")
     if workers < 1:
         raise DatasetError(f"--workers must be >= 1, got {workers}")
-    root = Path(out)
     n_traj = spec.n_envs * spec.traj_per_env
     shard_traj = max(1, shard_frames // spec.traj_len)
     request = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "miniworld",
                "name": name, "seed": seed, "resolution": resolution, "shard_traj": shard_traj}
     from l2world.envs.miniworld import load_miniworld
     miniworld = load_miniworld()  # before anything is written: a missing extra leaves no trace
-    if begin_dataset(root, request):
-        return root
+    w = DatasetWriter(out, request, "miniworld", name, spec.split, TASK_ENV_TABLE)
+    if w.begin():
+        return w.root
     tasks = [make_task(seed, spec.stream, e) for e in range(spec.n_envs)]
-    write_json_atomic(root / "tasks.json", {"stream": spec.stream, "tasks": [
+    w.write_env_table({"stream": spec.stream, "tasks": [
         {"index": e, **t.to_dict()} for e, t in enumerate(tasks)]})
     overlap = overlap_with_training(spec, seed, [t.task_id for t in tasks])
     if spec.unseen and any(overlap.values()):
         raise DatasetError(f"{name}: environments overlap the training stream: {overlap}")
-    shards, seconds = write_shards(root, generate_shard, (name, seed, resolution), n_traj,
-                                   shard_traj, spec.traj_len, workers, progress,
-                                   desc=f"generate {name}", unit="frame")
+    shards = w.write_shards(generate_shard, (name, seed, resolution), n_traj, shard_traj,
+                            spec.traj_len, workers, progress, desc=f"generate {name}",
+                            unit="frame")
     reached = failed = 0
     for entry in shards:
-        s = root / entry["name"]
+        s = w.root / entry["name"]
         reached += int(np.load(s / "goals_reached.npy").sum())
         failed += int(np.load(s / "goals_failed.npy").sum())
     config = {"spec": asdict(spec), "seed": seed, "resolution": resolution,
@@ -247,16 +245,10 @@ def generate_miniworld(name: str, out: str | Path, seed: int = 0, resolution: in
               "variants": {k: [v[0], v[1]] for k, v in
                                                        VARIANTS.items()},
               "miniworld_version": getattr(miniworld, "__version__", None)}
-    write_json_atomic(root / "manifest.json", {
-        "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "miniworld", "name": name,
-        "split": spec.split, "l2world_version": __version__, "config": config,
-        "tasks_file": "tasks.json", "env_overlap_with_training_sets": overlap,
+    return w.finish(config, miniworld_spec(resolution), {
+        "tasks_file": w.envs.file, "env_overlap_with_training_sets": overlap,
         "behaviour": {"goals_reached": reached, "goals_failed": failed,
-                      "success_rate": round(reached / max(1, reached + failed), 4)},
-        "spec": miniworld_spec(resolution).to_dict(), "shards": shards,
-        "generation_seconds": round(seconds, 3), "workers": workers,
-    })
-    return root
+                      "success_rate": round(reached / max(1, reached + failed), 4)}})
 
 
 def generate_miniworld_from_args(args) -> Path:

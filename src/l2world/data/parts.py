@@ -184,7 +184,8 @@ def join_parts(dirs, out: str | Path | None = None) -> Path:
     manifest["generation_seconds"] = round(sum(i["manifest"]["generation_seconds"]
                                                for i in infos), 3)
     manifest["workers"] = sum(i["manifest"]["workers"] for i in infos)
-    write_json_atomic(root / "manifest.json", manifest)
+    from l2world.data.writer import write_manifest  # (the writer imports this module)
+    write_manifest(root, manifest)
     for p in root.iterdir():  # the manifest now holds what they held
         if _PART.match(p.name):
             p.unlink()

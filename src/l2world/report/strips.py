@@ -25,14 +25,13 @@ import torch
 from PIL import Image, ImageDraw, ImageFont
 
 from l2world.data.format import ShardedDataset, write_json_atomic
-from l2world.data.spec import spec_of
+from l2world.data.spec import env_table_of, spec_of
 from l2world.errors import L2WorldError
 from l2world.models.base import WorldModel, copy_state
 from l2world.models.vae import frames_to_input, psnr
 from l2world.train.data import gather, to_tensors
 from l2world.train.run import load_run
 
-ENV_KEYS = ("task_id", "env_id")
 
 
 class StripsError(L2WorldError):
@@ -148,9 +147,10 @@ def _load(runs, spec, pictures: Pictures):
     return models
 
 
-def _trajectories(ds, idx, length, keys):
-    b = gather(ds, idx, np.zeros(len(idx), dtype=np.int64), length, keys)
-    env_key = next((k for k in ENV_KEYS if k in b), None)
+def _trajectories(ds, idx, length, keys, env_key=None):
+    """(the batch of ``keys``, the env of each trajectory: its ``env_key``, else its index)."""
+    b = gather(ds, idx, np.zeros(len(idx), dtype=np.int64), length,
+               keys + [env_key] if env_key else keys)
     env = b.pop(env_key) if env_key else idx
     return b, env
 
@@ -187,8 +187,8 @@ def strips(runs, dataset: str | Path, out: str | Path, cfg: StripsConfig = Strip
     mean_psnr = np.mean([s.mean(axis=(1, 2)) for _, s in passes], axis=0)  # [N]
     order = np.argsort(mean_psnr, kind="stable") if cfg.pick == "worst" else searched
     chosen = np.sort(order[:cfg.n]) if cfg.pick == "first" else order[:cfg.n]
-    truth, env = _trajectories(ds, searched[chosen], length, [spec.obs_key] + [
-        k for k in ENV_KEYS if k in ds.keys][:1])
+    truth, env = _trajectories(ds, searched[chosen], length, [spec.obs_key],
+                               env_table_of(ds.manifest, ds.root).key)
     truth = np.stack([pictures.stored(truth[spec.obs_key][:, t:t + cfg.k]) for t in ts],
                      1)  # [n, nT, k, H, W, 3]
     names = [r.name for r, *_ in models]

@@ -19,12 +19,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from l2world import __version__
-from l2world.data.format import (FORMAT, SCHEMA_VERSION, DatasetError, ShardedDataset,
-                                 begin_dataset, check_request, finished_shard, write_json_atomic,
-                                 write_shard)
-from l2world.data.spec import DataSpec, spec_of
+from l2world.data.format import (FORMAT, DatasetError, ShardedDataset, check_request,
+                                 finished_shard, write_shard)
+from l2world.data.spec import DataSpec, env_table_of, spec_of
 from l2world.data.verify import verify_dataset
+from l2world.data.writer import DatasetWriter
 from l2world.models.vae import VAE, VAEError, frames_to_input, load_vae, read_checkpoint
 from l2world.train.run import resolve_device
 
@@ -98,7 +97,9 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
     if (out / "manifest.json").exists():
         return out
     verify_dataset(src_dir, progress=False)  # checksums verified: the store vouches for them
-    begin_dataset(out, request)
+    w = DatasetWriter(out, request, "latent", src.manifest.get("name"),
+                      src.manifest.get("split"), env_table_of(src.manifest, src_dir))
+    w.begin()
     for name in COPIED_FILES:
         if (src_dir / name).exists():
             shutil.copyfile(src_dir / name, out / name)
@@ -127,17 +128,11 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
             entries.append(write_shard(out, i, arrays))
     cfg = src.manifest.get("config", {})
     spec = latent_spec(sspec, info, source)
-    write_json_atomic(out / "manifest.json", {
-        "format": FORMAT, "schema_version": SCHEMA_VERSION, "kind": "latent",
-        "name": src.manifest.get("name"), "split": src.manifest.get("split"),
-        "l2world_version": __version__,
-        "config": {"traj_len": cfg.get("traj_len"), "n_trajectories": len(src),
-                   "n_envs": cfg.get("n_envs"), "latent_dim": vae.cfg.latent_dim,
-                   "resolution": res, "source_config": cfg},
-        **({"tasks_file": src.manifest["tasks_file"]} if "tasks_file" in src.manifest else {}),
-        "spec": spec.to_dict(), "shards": entries,
-        "encode_seconds": round(time.perf_counter() - t0, 3)})
-    return out
+    w.shards, w.timing = entries, {"encode_seconds": round(time.perf_counter() - t0, 3)}
+    return w.finish(
+        {"traj_len": cfg.get("traj_len"), "n_trajectories": len(src), "n_envs": cfg.get("n_envs"),
+         "latent_dim": vae.cfg.latent_dim, "resolution": res, "source_config": cfg}, spec,
+        {"tasks_file": src.manifest["tasks_file"]} if "tasks_file" in src.manifest else {})
 
 
 def encode_from_args(a) -> Path:

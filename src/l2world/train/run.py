@@ -1,8 +1,9 @@
 """Run directories and checkpoints, shared by training and evaluation.
 
 A run directory holds ``config.json`` (the resolved run config, the dataset's spec and identity,
-the package version), ``train_envs.json`` (ids of the training environments, for seen/unseen
-evaluation, plus the cart-pole env table), ``ckpt.pt`` (latest checkpoint, written atomically and fsynced), ``metrics.jsonl``,
+the package version), ``train_envs.json`` (ids of the training environments from the env table
+the dataset's manifest names, for seen/unseen evaluation, plus the cart-pole env table),
+``ckpt.pt`` (latest checkpoint, written atomically and fsynced), ``metrics.jsonl``,
 ``tb/`` (TensorBoard) and, with ``keep_every``, ``snapshots/step-NNNNNNN.pt``.
 """
 
@@ -19,7 +20,7 @@ import torch
 from l2world import __version__
 from l2world.config import diff
 from l2world.data.format import read_json, write_json_atomic
-from l2world.data.spec import DataSpec, spec_of
+from l2world.data.spec import DataSpec, env_table_of, spec_of
 from l2world.errors import L2WorldError
 from l2world.models.base import WorldModel, get_model
 from l2world.train.config import RUNTIME_KEYS, RunConfig, run_config_from_dict
@@ -99,14 +100,10 @@ def manifest_digest(ds_dir: Path) -> str:
     return hashlib.sha256((Path(ds_dir) / "manifest.json").read_bytes()).hexdigest()
 
 
-def env_ids(ds_dir: Path) -> list:
-    """Identifiers of a dataset's environments: cart-pole env ids, or maze task ids."""
-    ds_dir = Path(ds_dir)
-    if (ds_dir / "envs.json").exists():
-        return [e["id"] for e in read_json(ds_dir / "envs.json")["envs"]]
-    if (ds_dir / "tasks.json").exists():
-        return [t["task_id"] for t in read_json(ds_dir / "tasks.json")["tasks"]]
-    return []
+def env_ids(ds_dir: Path, manifest: dict) -> list:
+    """Identifiers of a dataset's environments, from the env table its manifest names
+    (``data.spec.env_table_of``: cart-pole env ids, maze task ids, ...)."""
+    return env_table_of(manifest, ds_dir).ids(ds_dir)
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -133,6 +130,7 @@ def with_defaults(config_cls, saved: dict | None) -> dict | None:
 
 def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict:
     """Create the run dir, or check that an existing one is this same run (then it resumes)."""
+    ids = env_ids(ds_dir, manifest)  # a dataset that does not name its envs is refused first
     meta = {"l2world_version": __version__, "run": cfg.to_dict(),
             "spec": spec_of(manifest).to_dict(),
             "dataset": {"path": str(Path(ds_dir).resolve()), "name": manifest["name"],
@@ -161,8 +159,9 @@ def prepare_run(out: Path, cfg: RunConfig, ds_dir: Path, manifest: dict) -> dict
     if out.exists() and any(out.iterdir()):
         raise RunError(f"{out} exists, is not empty and holds no l2world run; use another --out")
     out.mkdir(parents=True, exist_ok=True)
-    table = read_json(ds_dir / "envs.json") if (ds_dir / "envs.json").exists() else {}
-    write_json_atomic(out / "train_envs.json", {"ids": env_ids(ds_dir), **table})
+    # cart-pole's parameters too: the best-matching error reads them (eval.evaluate)
+    table = read_json(ds_dir / "envs.json") if manifest.get("kind") == "cartpole" else {}
+    write_json_atomic(out / "train_envs.json", {"ids": ids, **table})
     write_json_atomic(cpath, meta)
     return meta
 

@@ -29,7 +29,8 @@ import numpy as np
 from l2world.config import ConfigError, build
 from l2world.data.format import (FORMAT, ShardedDataset, begin_dataset, read_json,
                                  write_json_atomic, write_shard)
-from l2world.data.spec import spec_of
+from l2world.data.spec import env_table_of, spec_of
+from l2world.data.writer import write_manifest
 from l2world.errors import L2WorldError
 
 
@@ -103,7 +104,7 @@ def _vae(cfg: TransferConfig, maze_meta: dict, train_set: Path, out: Path) -> Pa
 
 def subset(src: Path, frac: float, out: Path) -> Path:
     """The first ceil(frac * N) trajectories of dataset ``src`` as a dataset in ``out`` (its
-    tasks.json lists only the envs those trajectories visit)."""
+    env table, tasks.json for mazes, lists only the envs those trajectories visit)."""
     ds = ShardedDataset(src)
     n = max(1, math.ceil(frac * len(ds)))
     request = {"format": FORMAT, "kind": ds.manifest["kind"], "name": ds.manifest["name"],
@@ -118,17 +119,17 @@ def subset(src: Path, frac: float, out: Path) -> Path:
         entries.append(write_shard(out, i, {key: np.asarray(shard.arrays[key][:k])
                                             for key in shard.arrays}))
         left -= k
-    ids = set(ds.column("task_id")[:n].tolist()) if "task_id" in ds.keys else set()
-    if (src / "tasks.json").exists():
-        tasks = read_json(src / "tasks.json")
-        tasks["tasks"] = [t for t in tasks["tasks"] if t["task_id"] in ids]
-        write_json_atomic(out / "tasks.json", tasks)
+    envs = env_table_of(ds.manifest, src)
+    ids = set(ds.column(envs.key)[:n].tolist()) if envs.key else set()
+    if envs.file is not None and (src / envs.file).exists():
+        table = read_json(src / envs.file)
+        table[envs.rows] = [t for t in table[envs.rows] if t[envs.id] in ids]
+        write_json_atomic(out / envs.file, table)
     manifest = dict(ds.manifest, shards=entries, subset={"of": str(src.resolve()),
                                                           "fraction": frac, "n_trajectories": n})
     manifest["config"] = dict(manifest["config"], n_trajectories=n,
                               n_envs=len(ids))
-    write_json_atomic(out / "manifest.json", manifest)
-    return out
+    return write_manifest(out, manifest)
 
 
 def _run_config(cfg: TransferConfig, maze_meta: dict, init_from: str, traj_len: int):

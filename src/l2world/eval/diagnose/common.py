@@ -17,9 +17,8 @@ import numpy as np
 import torch
 
 from l2world.data.format import ShardedDataset, read_json, write_json_atomic
-from l2world.data.spec import DataSpec, spec_of
+from l2world.data.spec import DataSpec, env_table_of, spec_of
 from l2world.errors import L2WorldError
-from l2world.eval.evaluate import ENV_KEYS
 from l2world.eval.metrics import metric_info, ranked
 from l2world.eval.stats import mean_ci, per_env_mean
 from l2world.models.base import WorldModel
@@ -92,7 +91,7 @@ def open_eval(run, dataset, checkpoint=None, device: str = "cpu", threads: int =
     ds = ShardedDataset(dataset)
     spec = spec_of(ds.manifest, f"{dataset}/manifest.json")
     keys = list(model.eval_keys(spec))
-    env_key = next((k for k in ENV_KEYS if k in ds.keys), None)
+    env_key = env_table_of(ds.manifest, ds.root).key
     train_ids = set(read_json(run / "train_envs.json")["ids"])
     return Opened(model, meta, run, ds, spec, Path(dataset), keys, env_key, train_ids)
 
