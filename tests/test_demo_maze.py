@@ -91,21 +91,3 @@ def test_baseline_note_only_where_a_baseline_is():
     from l2world.report.report import baseline_note
     assert baseline_note({"l2world-image", "l2world-raw"}) == []
     assert "fall behind it as T grows" in baseline_note({"nwm", "l2world-image"})[0]
-
-
-def test_side_by_side_trainings_get_one_bar_over_their_logged_steps(tmp_path):
-    from l2world.demo_maze import _Stages, _last_step
-    runs = [tmp_path / "a", tmp_path / "b"]
-    stages = _Stages(1, print, progress=True)
-    for r in runs:
-        r.mkdir()
-        stages.watch(r, 10)
-    assert _last_step(runs[0]) == 0  # no metrics yet
-    (runs[0] / "metrics.jsonl").write_text(json.dumps({"step": 4}) + "\n")
-    (runs[1] / "metrics.jsonl").write_text(json.dumps({"step": 25}) + "\n" + '{"st')  # torn
-    stages._poll()
-    assert stages.bar.total == 20 and stages.bar.n == 4  # a torn last line counts as 0
-    (runs[1] / "metrics.jsonl").write_text(json.dumps({"step": 25}) + "\n")
-    stages._poll()
-    assert stages.bar.n == 14  # capped at each run's max steps
-    stages.close()

@@ -5,11 +5,13 @@ sets, trains one model per training set (keeping a snapshot every ``keep_every``
 evaluates all of them on all evaluation sets, runs the diagnostics of the ER model (4-envs) and
 the EL model (8k) that the paper's cart-pole section uses (``DIAGNOSTICS``: checkpoints,
 shuffle, horizon, predictive coding, memory map) and writes the report, whose page then holds
-every section. Every stage resumes: re-running continues where a killed run stopped.
+every section. The stages run one after the other in this process (``experiments.runner``):
+re-running skips those whose outputs are complete and continues where a killed run stopped.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 
@@ -21,6 +23,8 @@ from l2world.eval.diagnose.memory import MemoryConfig, diagnose_memory
 from l2world.eval.diagnose.predictive import PredictiveConfig, diagnose_predictive
 from l2world.eval.diagnose.shuffle import ShuffleConfig, diagnose_shuffle
 from l2world.eval.evaluate import evaluate
+from l2world.experiments import outputs
+from l2world.experiments.runner import Output, Stage, run_stages
 from l2world.report.report import report
 from l2world.train.config import build_run_config
 from l2world.train.trainer import train
@@ -43,32 +47,36 @@ DIAGNOSTICS = (
 )
 
 
-def run_diagnostics(runs: dict, data: dict, out: Path, threads: int = 0, log=print) -> None:
-    """Every entry of DIAGNOSTICS whose result is not there yet; one that cannot apply at this
-    scale (trajectories too short for its T, too few trajectories per env) is skipped with
-    its reason, so that a tiny smoke run still ends with a report."""
+def diagnostic(what: str, run: Path, sets: tuple, cfg, out: Path, threads: int = 0,
+               log=print) -> bool:
+    """One entry of DIAGNOSTICS (run, its evaluation sets); recorded in ``out/done.txt`` once
+    it has run. One that cannot apply at this scale (trajectories too short for its T, too few
+    trajectories per env) is skipped with its reason (False), so that a tiny smoke run still
+    ends with a report (and it is tried again when the demo is re-run)."""
     fns = {"shuffle": diagnose_shuffle, "horizon": diagnose_horizon,
            "predictive-coding": diagnose_predictive, "memory-map": diagnose_memory}
     out.mkdir(parents=True, exist_ok=True)
-    done = out / "done.txt"
-    finished = set(done.read_text().splitlines()) if done.exists() else set()
-    for what, run, sets, cfg in DIAGNOSTICS:
-        key = f"{what} {run} {' '.join(sets)}"
-        if key in finished:
-            continue
-        try:
-            if what == "checkpoints":
-                diagnose_checkpoints(runs[run], [data[d] for d in sets], out, cfg,
-                                     threads=threads)
-            else:
-                for d in sets:
-                    fns[what](runs[run], data[d], out, cfg, threads=threads)
-        except DiagnoseError as e:
-            log(f"[demo] diagnostic {key} skipped: {e}")
-            continue
-        with open(done, "a") as f:
-            f.write(key + "\n")
-        log(f"[demo] diagnostic {key} done")
+    key = _key(what, run.name, sets)
+    try:
+        if what == "checkpoints":
+            diagnose_checkpoints(run, list(sets), out, cfg, threads=threads)
+        else:
+            for d in sets:
+                fns[what](run, d, out, cfg, threads=threads)
+    except DiagnoseError as e:
+        log(f"[demo] diagnostic {key} skipped: {e}")
+        return False
+    with open(out / "done.txt", "a") as f:
+        f.write(key + "\n")
+    return True
+
+
+def _key(what: str, run: str, sets) -> str:
+    return f"{what} {run} {' '.join(Path(d).name for d in sets)}"
+
+
+def _recorded(done: Path, key: str) -> bool:
+    return done.is_file() and key in done.read_text().splitlines()
 
 
 def demo(out: str | Path = "demo-out", scale: float = 1 / 16, eval_scale: float = 0.5,
@@ -79,26 +87,30 @@ def demo(out: str | Path = "demo-out", scale: float = 1 / 16, eval_scale: float 
     # one seed fixes every stage: data, model initialisation, batch order and windows
     cfg = build_run_config("l2world-raw", presets, [f"optim.seed={seed}",
                                                     f"keep_every={KEEP_EVERY}", *overrides])
-    data = {}
-    for name in TRAIN_SETS:
-        data[name] = generate_cartpole(name, out / "data" / name, scale, seed, workers,
-                                       progress=progress)
-    for name in EVAL_SETS:
-        data[name] = generate_cartpole(name, out / "data" / name, eval_scale, seed, workers,
-                                       progress=progress)
-    print(f"[demo] data ready ({time.perf_counter() - t0:.0f} s)")
-    runs = {}
-    for name in TRAIN_SETS:
-        runs[name] = train(cfg, data[name], out / "runs" / name, progress=progress)
-        print(f"[demo] trained {name} ({time.perf_counter() - t0:.0f} s)")
-    for name, run in runs.items():
-        for ev in EVAL_SETS:
-            evaluate(run, data[ev], out / "results", progress=progress)
-    print(f"[demo] evaluated ({time.perf_counter() - t0:.0f} s)")
-    if diagnostics:
-        run_diagnostics(runs, data, out / "diagnostics", threads=cfg.runtime.threads)
-        print(f"[demo] diagnostics done ({time.perf_counter() - t0:.0f} s)")
-    path = report([out / "results"] + ([out / "diagnostics"] if diagnostics else []),
-                  out / "report")
+    data = {name: out / "data" / name for name in (*TRAIN_SETS, *EVAL_SETS)}
+    runs = {name: out / "runs" / name for name in TRAIN_SETS}
+    res, diag = out / "results", out / "diagnostics"
+    stages = [Stage(f"data {name}", generate_cartpole,
+                    (name, data[name], scale if name in TRAIN_SETS else eval_scale, seed,
+                     workers), {"progress": progress}, outputs=(outputs.dataset(data[name]),))
+              for name in data]
+    stages += [Stage(f"train {name}", train, (cfg, data[name], runs[name]),
+                     {"progress": progress}, (f"data {name}",),
+                     (outputs.trained(runs[name], cfg.optim, data[name]),)) for name in runs]
+    stages += [Stage(f"evaluate {name} on {ev}", evaluate, (runs[name], data[ev], res),
+                     {"progress": progress}, (f"train {name}", f"data {ev}"),
+                     (outputs.evaluated(res, runs[name], data[ev]),))
+               for name in runs for ev in EVAL_SETS]
+    for what, run, sets, dcfg in DIAGNOSTICS if diagnostics else ():
+        key = _key(what, run, sets)
+        stages.append(Stage(f"diagnostic {key}", diagnostic,
+                            (what, runs[run], tuple(data[d] for d in sets), dcfg, diag,
+                             cfg.runtime.threads),
+                            inputs=(f"train {run}", *(f"data {d}" for d in sets)),
+                            outputs=(Output(diag, functools.partial(_recorded,
+                                                                    diag / "done.txt", key)),)))
+    run_stages(stages, jobs=1, threads=None,
+               log=lambda m: print(f"[demo] {m} ({time.perf_counter() - t0:.0f} s)"))
+    path = report([res] + ([diag] if diagnostics else []), out / "report")
     print(f"[demo] done in {time.perf_counter() - t0:.0f} s; report: {path}")
     return path

@@ -1,6 +1,7 @@
 """``l2world demo maze``: the paper's maze experiment (Sec. 4.2, Fig. 5-7), scaled to a CPU.
 
-Stages, each resumed when re-run (a killed demo continues where it stopped):
+Stages (``experiments.runner``: one whose outputs are complete is skipped, evaluations and
+diagnostics included, so a killed demo continues where it stopped):
 1. data: a "many" set (many mazes) and a "few" set (4 mazes) of long trajectories and a "short"
    set (the many mazes, trajectories 10x shorter), all with the same number of frames; the
    unseen and seen evaluation sets of the many set and the seen set of the few set;
@@ -32,15 +33,9 @@ training-set frames and the training steps.
 from __future__ import annotations
 
 import functools
-import json
-import multiprocessing as mp
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures import TimeoutError as FuturesTimeout
 from dataclasses import dataclass, replace
 from pathlib import Path
-
-from tqdm import tqdm
 
 from l2world.config import build
 from l2world.data.format import read_json
@@ -52,8 +47,10 @@ from l2world.eval.diagnose.memory import MemoryConfig, diagnose_memory
 from l2world.eval.diagnose.shuffle import ShuffleConfig, diagnose_shuffle
 from l2world.eval.evaluate import evaluate
 from l2world.eval.findings import write_roles
+from l2world.experiments import outputs
+from l2world.experiments.runner import Stage, run_stages
 from l2world.report.report import report
-from l2world.report.strips import StripsConfig
+from l2world.report.strips import StripsConfig, strips
 from l2world.train.config import build_run_config
 from l2world.train.encode import encode_dataset
 from l2world.train.trainer import train
@@ -189,88 +186,9 @@ def scored_sets(run: str) -> tuple[str, ...]:
     return ("unseen", "seen-few") + (("seen-many",) if run != "few" else ())
 
 
-def _job(fn_name: str, args: tuple, kwargs: dict):
-    """Run one stage in a worker process (spawned: no torch threads shared with the parent)."""
-    import torch
-    torch.set_num_threads(1)
-    fns = {"train": train, "evaluate": evaluate, "shuffle": diagnose_shuffle,
-           "memory": diagnose_memory, "strips": _strips}
-    fns[fn_name](*args, **kwargs)
-
-
-def _strips(runs, dataset, out, cfg):
-    """Prediction strips of every run side by side, written once (kept when re-run)."""
-    from l2world.report.strips import strips
-    ds_name = read_json(Path(dataset) / "manifest.json")["name"]
-    if not (Path(out) / f"strips__{ds_name}.json").exists():
-        strips(runs, dataset, out, cfg)
-
-
-def _last_step(run_dir: Path) -> int:
-    """The last logged step of a training run (0 before its first log line)."""
-    try:
-        lines = (Path(run_dir) / "metrics.jsonl").read_text().splitlines()
-        return int(json.loads(lines[-1])["step"]) if lines else 0
-    except (OSError, ValueError, KeyError):  # not started, or a line being written
-        return 0
-
-
-class _Stages:
-    """Stages in `workers` processes, in submission order; serial (in this process) at 1.
-    Trainings in worker processes run without bars (two would overwrite each other); one bar
-    here follows their logged steps (``watch``), polled every ``poll_s`` seconds."""
-
-    def __init__(self, workers: int, log, progress: bool = True, poll_s: float = 15.0):
-        self.log, self.poll_s = log, poll_s
-        self.pool = (ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
-                     if workers > 1 else None)
-        self.futures = {}
-        self.watched: dict[Path, int] = {}  # run dir -> max steps
-        self.bar = None
-        self.progress = progress
-
-    def watch(self, run_dir: Path, max_steps: int) -> None:
-        self.watched[Path(run_dir)] = int(max_steps)
-
-    def _poll(self) -> None:
-        if not (self.progress and self.watched):
-            return
-        if self.bar is None:
-            self.bar = tqdm(total=sum(self.watched.values()), unit="step", dynamic_ncols=True,
-                            desc=f"train {len(self.watched)} models side by side")
-        self.bar.n = sum(min(_last_step(r), n) for r, n in self.watched.items())
-        self.bar.refresh()
-
-    def submit(self, label: str, fn_name: str, *args, **kwargs):
-        if self.pool is None:
-            _job(fn_name, args, kwargs)
-            self.log(label)
-            return None
-        if "progress" in kwargs:  # two bars from two processes would overwrite each other
-            kwargs["progress"] = False
-        f = self.pool.submit(_job, fn_name, args, kwargs)
-        self.futures[f] = label
-        return f
-
-    def done(self):
-        """Yield the labels of finished stages as they finish (a failed stage raises)."""
-        while self.futures:
-            try:
-                f = next(as_completed(list(self.futures), timeout=self.poll_s))
-            except FuturesTimeout:
-                self._poll()
-                continue
-            label = self.futures.pop(f)
-            f.result()
-            self._poll()
-            self.log(label)
-            yield label
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-        if self.pool is not None:
-            self.pool.shutdown(cancel_futures=True)
+def _strips_done(out: Path, dataset: Path) -> bool:
+    """The prediction strips on ``dataset`` are written (once: kept when re-run)."""
+    return (out / f"strips__{read_json(Path(dataset) / 'manifest.json')['name']}.json").is_file()
 
 
 def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1.0,
@@ -288,75 +206,20 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     def log(msg):
         print(f"[demo maze] {msg} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
-    topdown = p.view.startswith("topdown")
-    if topdown:
-        gen = functools.partial(generate_topdown, view=p.view, window=p.window)
-    else:
-        gen = functools.partial(generate_maze, frame_store=p.frame_store)
     names, evals = set_names(p)
-    data = {k: gen(n, out / "data" / k, seed=seed, workers=workers,
-                   resolution=None if p.view == "topdown-raw" else p.resolution,
-                   progress=progress) for k, n in {**names, **evals}.items()}
-    log("data ready")
-
+    data = {k: out / "data" / k for k in {**names, **evals}}
+    stages = _data_stages(p, names, evals, data, out, seed, workers, threads, progress)
     if p.view == "topdown-raw":  # raw vectors: the model reads the cells, no VAE between
-        lat = {k: data[k] for k in names}
+        lat = {k: (data[k], f"data {k}") for k in names}
     else:
-        vae_set = [f"threads={threads}"] + ([f"max_steps={p.vae_steps}"] if p.vae_steps else [])
-        vae = train_vae(build(VAETrainConfig, VAE_PRESETS, [p.vae_preset], vae_set),
-                        data["many"], out / "vae", progress=progress)
-        log("VAE trained")
-        lat = {k: encode_dataset(vae, data[k], out / "latents" / k, progress=progress,
-                                 threads=threads) for k in names}
-        log("latents encoded")
-
+        lat = {k: (out / "latents" / k, f"latents {k}") for k in names}
     config = functools.partial(run_config, p, seed=seed, threads=threads,
                                overrides=overrides)
-
-    runs = {k: (out / "runs" / k, config(model, **kw), lat[role])
+    runs = {k: (out / "runs" / k, config(model, **kw), *lat[role])
             for k, (model, role, kw) in demo_runs(p, with_baselines).items()}
     res = out / "results"
-    scored = {k: scored_sets(k) for k in runs}
-    shuffles = SHUFFLES
-    ev = dict(batch_size=p.eval_batch, restarts=p.restarts, restart_t_min=p.restart_from,
-              threads=threads, progress=progress)
-    shuffle = ShuffleConfig(contexts=p.shuffle_contexts, seed=seed)
-    stages = _Stages(p.jobs if workers > 1 else 1, log, progress)
-    try:
-        for k, (run_dir, cfg, d) in runs.items():
-            stages.watch(run_dir, cfg.optim.max_steps)
-            stages.submit(f"trained {k}", "train", cfg, d, run_dir, progress=progress)
-        serial = stages.pool is None
-        pending = list(runs) if serial else []  # serial: every run is trained by now
-        labels = iter(()) if serial else stages.done()
-        trained, strips_sent = set(pending), False
-        while True:
-            if not strips_sent and set(names) <= trained:  # the worst cases, models side by side
-                stages.submit("prediction strips", "strips", [runs[k][0] for k in names],
-                              data["unseen"], res / "strips", p.strips)
-                strips_sent = True
-            for k in pending:  # a trained model's evaluations and diagnostics
-                run_dir = runs[k][0]
-                for e in scored[k]:
-                    stages.submit(f"evaluated {k} on {e}", "evaluate", run_dir, data[e], res,
-                                  **ev)
-                for e in shuffles.get(k, ()):
-                    stages.submit(f"shuffle diagnostic of {k} on {e}", "shuffle", run_dir,
-                                  data[e], res, shuffle, threads=threads)
-                if k in shuffles:  # the memory map on 4 mazes alike in all but topology
-                    stages.submit(f"memory map of {k}", "memory", run_dir,
-                                  data["homogeneous"], res, MemoryConfig(seed=seed),
-                                  threads=threads)
-            pending = []
-            label = next(labels, None)
-            if label is None:
-                break
-            if label.startswith("trained "):
-                pending = [label[len("trained "):]]
-                trained.update(pending)
-    finally:
-        stages.close()
-    log("evaluated (with the horizon control), shuffled and mapped")
+    stages += _model_stages(p, runs, names, data, res, seed, threads, progress)
+    run_stages(stages, p.jobs if workers > 1 else 1, log, progress)
     write_roles(res, {"plan": plan, "scale": scale, "view": p.view, "late": p.restart_from,
                       "runs": {k: k for k in runs if k in (*names, "plain")},
                       "ablation": list(p.ablation),
@@ -365,3 +228,67 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
     md = report([res], out / "report")
     log(f"done; report: {md.with_suffix('.html')} (and {md})")
     return md.with_suffix(".html")
+
+
+def _data_stages(p: MazeDemoPlan, names: dict, evals: dict, data: dict, out: Path, seed: int,
+                 workers: int, threads: int, progress: bool) -> list[Stage]:
+    """The sets (each with its own pool of ``workers``), and for frames the VAE on the many
+    set and the latent stores of the training sets."""
+    if p.view.startswith("topdown"):
+        gen = functools.partial(generate_topdown, view=p.view, window=p.window)
+    else:
+        gen = functools.partial(generate_maze, frame_store=p.frame_store)
+    kw = dict(seed=seed, workers=workers, progress=progress,
+              resolution=None if p.view == "topdown-raw" else p.resolution)
+    stages = [Stage(f"data {k}", gen, (n, data[k]), kw, outputs=(outputs.dataset(data[k]),),
+                    here=True) for k, n in {**names, **evals}.items()]
+    if p.view == "topdown-raw":
+        return stages
+    vae_set = [f"threads={threads}"] + ([f"max_steps={p.vae_steps}"] if p.vae_steps else [])
+    vae = out / "vae"
+    stages.append(Stage("vae", train_vae, (build(VAETrainConfig, VAE_PRESETS, [p.vae_preset],
+                                                 vae_set), data["many"], vae),
+                        {"progress": progress}, ("data many",), (outputs.vae_trained(vae),),
+                        here=True))
+    for k in names:
+        lat = out / "latents" / k
+        stages.append(Stage(f"latents {k}", encode_dataset, (vae, data[k], lat),
+                            {"progress": progress, "threads": threads}, ("vae", f"data {k}"),
+                            (outputs.dataset(lat),), here=True))
+    return stages
+
+
+def _model_stages(p: MazeDemoPlan, runs: dict, names: dict, data: dict, res: Path, seed: int,
+                  threads: int, progress: bool) -> list[Stage]:
+    """Every run's training, the prediction strips of the three models side by side, and each
+    run's evaluations and diagnostics once it is trained."""
+    stages = [Stage(f"train {k}", train, (cfg, d, run_dir), {"progress": progress}, (src,),
+                    (outputs.trained(run_dir, cfg.optim, d),),
+                    steps=(run_dir, cfg.optim.max_steps))
+              for k, (run_dir, cfg, d, src) in runs.items()]
+    unseen = data["unseen"]
+    stages.append(Stage("prediction strips", strips, ([runs[k][0] for k in names], unseen,
+                                                       res / "strips", p.strips),
+                        inputs=(*(f"train {k}" for k in names), "data unseen"),
+                        outputs=(outputs.Output(res / "strips", functools.partial(
+                            _strips_done, res / "strips", unseen)),)))
+    ev = dict(batch_size=p.eval_batch, restarts=p.restarts, restart_t_min=p.restart_from,
+              threads=threads, progress=progress)
+    shuffle, memory = ShuffleConfig(contexts=p.shuffle_contexts, seed=seed), MemoryConfig(seed=seed)
+    for k, (run_dir, *_) in runs.items():
+        for e in scored_sets(k):
+            stages.append(Stage(f"evaluate {k} on {e}", evaluate, (run_dir, data[e], res), ev,
+                                (f"train {k}", f"data {e}"),
+                                (outputs.evaluated(res, run_dir, data[e]),)))
+        for e in SHUFFLES.get(k, ()):
+            stages.append(Stage(f"shuffle diagnostic of {k} on {e}", diagnose_shuffle,
+                                (run_dir, data[e], res, shuffle), {"threads": threads},
+                                (f"train {k}", f"data {e}"),
+                                (outputs.diagnosed(res, "shuffle", run_dir, data[e], seed),)))
+        if k in SHUFFLES:  # the memory map on 4 mazes alike in all but topology
+            h = data["homogeneous"]
+            stages.append(Stage(f"memory map of {k}", diagnose_memory,
+                                (run_dir, h, res, memory), {"threads": threads},
+                                (f"train {k}", "data homogeneous"),
+                                (outputs.diagnosed(res, "memory-map", run_dir, h, seed),)))
+    return stages
