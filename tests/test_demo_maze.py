@@ -1,7 +1,9 @@
 """`l2world demo maze` end to end at the tiny plan: every stage, the results and the page."""
 
+import dataclasses
 import json
 import re
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
@@ -21,6 +23,16 @@ def test_scale_multiplies_frames_and_steps_and_is_checked():
         _scaled(PLANS["cpu"], 0)
     with pytest.raises(DemoError, match="plan"):
         demo_maze("/nonexistent", plan="huge")
+
+
+def test_plans_resolve_to_the_recorded_values():
+    """The plans, written with keywords (MazeDemoPlan is kw_only), are field for field the ones
+    of the positional code they replaced (tests/demo_maze_plans.json, recorded from 75c36fd)."""
+    recorded = json.loads((Path(__file__).parent / "demo_maze_plans.json").read_text())
+    now = json.loads(json.dumps({k: dataclasses.asdict(p) for k, p in PLANS.items()}))
+    assert now == recorded
+    with pytest.raises(TypeError):
+        type(PLANS["cpu"])("topdown-raw")  # positional construction is refused
 
 
 @pytest.mark.slow

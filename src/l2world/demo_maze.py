@@ -63,7 +63,7 @@ class DemoError(L2WorldError, ValueError):
     """A bad demo plan or scale."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MazeDemoPlan:
     view: str  # "topdown-raw" (the CPU rung), "topdown" (frames) or "first-person"
     maze_size: int  # grid side of every maze
@@ -98,23 +98,32 @@ PLANS = {
     # diagnostics as the models finish. L2World with the recall head (models/recall.py: GSA
     # alone does not learn to recall at this budget, docs/results.md "Maze memory"), and the
     # same model without it as the ablation.
-    "cpu": MazeDemoPlan("topdown-raw", 15, 256, 4, 1000, 100, 256_000, 5, "", 0, "l2world-raw",
-                        ("maze-raw-cpu",), ("max_steps=400", "ckpt_every=100",
-                                            "recall_head=true"), window=5,
-                        ablation=("recall_head=true",)),
+    "cpu": MazeDemoPlan(view="topdown-raw", maze_size=15, many_envs=256, few_envs=4,
+                        long_len=1000, short_len=100, frames=256_000, resolution=5,
+                        vae_preset="", vae_steps=0, model="l2world-raw",
+                        model_presets=("maze-raw-cpu",),
+                        model_set=("max_steps=400", "ckpt_every=100", "recall_head=true"),
+                        window=5, ablation=("recall_head=true",)),
     # tests and smoke runs
-    "tiny": MazeDemoPlan("topdown-raw", 7, 4, 2, 40, 10, 320, 5, "", 0, "l2world-raw",
-                         ("tiny",), ("seq_len=0", "segment_len=20", "max_steps=4",
-                                     "recall_head=true"), window=5, ablation=("recall_head=true",),
-                         restarts=(1, 10), restart_from=21, shuffle_contexts=(10, 20),
+    "tiny": MazeDemoPlan(view="topdown-raw", maze_size=7, many_envs=4, few_envs=2, long_len=40,
+                         short_len=10, frames=320, resolution=5, vae_preset="", vae_steps=0,
+                         model="l2world-raw", model_presets=("tiny",),
+                         model_set=("seq_len=0", "segment_len=20", "max_steps=4",
+                                    "recall_head=true"),
+                         window=5, ablation=("recall_head=true",), restarts=(1, 10),
+                         restart_from=21, shuffle_contexts=(10, 20),
                          strips=StripsConfig(t=(1, 20), k=4, n=2, search=4)),
     # the same in frames through a VAE (the rung below the paper's view; tests and probes)
-    "tiny-frames": MazeDemoPlan("topdown", 7, 4, 2, 40, 10, 320, 16, "tiny", 4, "l2world-image",
-                                ("maze-tiny",), (), restarts=(1, 10), restart_from=21,
-                                shuffle_contexts=(10, 20),
+    "tiny-frames": MazeDemoPlan(view="topdown", maze_size=7, many_envs=4, few_envs=2,
+                                long_len=40, short_len=10, frames=320, resolution=16,
+                                vae_preset="tiny", vae_steps=4, model="l2world-image",
+                                model_presets=("maze-tiny",), model_set=(), restarts=(1, 10),
+                                restart_from=21, shuffle_contexts=(10, 20),
                                 strips=StripsConfig(t=(1, 20), k=4, n=2, search=4)),
-    "paper": MazeDemoPlan("first-person", 15, 32_768, 128, 10_000, 1000, 320_000_000, 128,
-                          "maze-paper", 0, "l2world-image", ("maze-paper",), (),
+    "paper": MazeDemoPlan(view="first-person", maze_size=15, many_envs=32_768, few_envs=128,
+                          long_len=10_000, short_len=1000, frames=320_000_000, resolution=128,
+                          vae_preset="maze-paper", vae_steps=0, model="l2world-image",
+                          model_presets=("maze-paper",), model_set=(),
                           frame_store="zstd"),  # 15.7 TB raw per set, ~4x less stored
 }
 NOT_SHOWN_NOTE = ("This is the CPU rung (docs/results.md: why, and what was tried); the "
