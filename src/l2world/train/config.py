@@ -12,9 +12,10 @@ Runtime keys (``RUNTIME_KEYS``) do not change what a run computes and may differ
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, fields
 
-from l2world.config import ConfigError, _coerce, _split
+from l2world.config import ConfigError, build_sections
 
 
 def _check(section: str, cfg, rules: dict) -> None:
@@ -27,7 +28,7 @@ _POS = (lambda v: v >= 1, ">= 1")
 _NONNEG = (lambda v: v >= 0, ">= 0")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class DataConfig:
     seq_len: int = 0  # training window in steps; 0 means the whole trajectory
     segment_len: int = 0  # block recurrence: segment length with the state carried; 0 = off
@@ -42,7 +43,7 @@ class DataConfig:
                               "(a window of one step has no target)")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class OptimConfig:
     batch_size: int = 128  # trajectories per step
     epochs: float = 100.0  # passes over the training set (used when max_steps == 0)
@@ -62,7 +63,7 @@ class OptimConfig:
             "lr_final": _NONNEG, "weight_decay": _NONNEG, "grad_clip": (lambda v: v > 0, "> 0")})
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RuntimeConfig:
     device: str = "auto"  # "auto" (CUDA when available, else CPU), "cpu", "cuda", "cuda:N"
     threads: int = 0  # torch intra-op threads; 0 leaves torch's default
@@ -90,7 +91,7 @@ RUNTIME_KEYS = tuple(f"runtime.{f.name}" for f in fields(RuntimeConfig)
     "data.loader_workers", "data.prefetch")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RunConfig:
     model_name: str
     model: object  # the registered model's Config
@@ -105,38 +106,11 @@ class RunConfig:
 
 def build_run_config(model_name: str, presets=(), overrides=()) -> RunConfig:
     """The run config of ``model_name`` from stacked ``presets`` then ``overrides``
-    (``key=value`` strings or a dict)."""
+    (``key=value`` strings or a dict), built by ``config.build_sections``."""
     from l2world.models.base import get_model
     classes = {"model": get_model(model_name).Config, **SECTIONS}
-    owners: dict[str, list[str]] = {}
-    for sec, cls in classes.items():
-        for f in fields(cls):
-            owners.setdefault(f.name, []).append(sec)
-    values: dict[str, dict] = {s: {} for s in classes}
-
-    def put(key: str, value, where: str):
-        sec, _, name = key.rpartition(".")
-        if not sec:
-            if key not in owners:
-                valid = ", ".join(f"{s}.{f.name}" for s, c in classes.items() for f in fields(c))
-                raise ConfigError(f"unknown key {key!r} ({where}) for model {model_name}; "
-                                  f"valid: {valid}")
-            if len(owners[key]) > 1:
-                raise ConfigError(f"key {key!r} is ambiguous; write one of "
-                                  f"{', '.join(f'{s}.{key}' for s in owners[key])}")
-            sec, name = owners[key][0], key
-        if sec not in classes or name not in {f.name for f in fields(classes[sec])}:
-            raise ConfigError(f"unknown key {key!r} ({where}); sections: {', '.join(classes)}")
-        values[sec][name] = _coerce(classes[sec], name, value)
-
-    for name in presets:
-        for sec, items in preset_sections(model_name, name).items():
-            for k, v in items.items():
-                put(f"{sec}.{k}", v, f"preset {name}")
-    items = overrides.items() if isinstance(overrides, dict) else map(_split, overrides)
-    for k, v in items:
-        put(k, v, "override")
-    built = {s: cls(**values[s]) for s, cls in classes.items()}
+    built = build_sections(classes, functools.partial(preset_sections, model_name), presets,
+                           overrides, f"model {model_name}")
     return RunConfig(model_name=model_name, **built)
 
 

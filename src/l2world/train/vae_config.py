@@ -12,7 +12,7 @@ from l2world.models.vae import VAEConfig
 RUNTIME_KEYS = ("threads", "device")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class VAETrainConfig:
     # model (VAEConfig)
     resolution: int = 128  # must equal the frame set's resolution
