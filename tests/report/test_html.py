@@ -19,7 +19,8 @@ from helpers import tiny_config, tiny_dataset
 import torch
 
 import l2world.eval.evaluate
-from l2world.cli import _train_config, parser
+from l2world.cli import parser
+from l2world.commands.train import train_config as _train_config
 from l2world.data.format import read_json
 from l2world.eval.evaluate import EvalConfig
 from l2world.report.html import evaluate_command, train_command

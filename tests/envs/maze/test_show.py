@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from l2world.envs.maze.show import add_show_parser, show_maze
+from l2world.envs.maze.show import add_parser, show_maze
 
 R = 32
 
@@ -28,7 +28,7 @@ def test_show_maze_bad_extension(tmp_path):
 
 def test_show_cli(tmp_path, capsys):
     p = argparse.ArgumentParser()
-    add_show_parser(p.add_subparsers(dest="command", required=True))
+    add_parser(p.add_subparsers(dest="command", required=True))
     out = tmp_path / "c.png"
     a = p.parse_args(["show", "maze", "--seed", "2", "--out", str(out), "--steps", "5",
                       "--resolution", str(R)])

@@ -125,7 +125,7 @@ def _show_maze_cmd(a: argparse.Namespace) -> None:
         print(f"wrote {path}")
 
 
-def add_show_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add `show` (with sub-subcommand `maze`) to an argparse subparsers object."""
     s = subparsers.add_parser("show", help="pictures of an environment")
     what = s.add_subparsers(dest="what", required=True)
