@@ -3,22 +3,29 @@
 
 from __future__ import annotations
 
+from l2world.cli_help import default_help, given
+
 
 def run(a) -> None:
-    if a.family == "maze" and a.dry_run:
-        from l2world.plan_resources import dry_run
-        dry_run(a.out or "demo-maze", a.plan, 1.0 if a.scale is None else a.scale, a.set,
-                a.seed, a.workers, a.threads, a.with_baselines, json_path=a.json)
-        return
+    """Only the flags given are passed on: the defaults are those of ``demo``, ``demo_maze``
+    and ``dry_run``. A flag of the other family is ignored."""
+    kw = given(a, {"out": "out", "scale": "scale", "set": "overrides", "seed": "seed",
+                   "workers": "workers"})
     if a.family == "maze":
+        kw.update(given(a, {"plan": "plan", "threads": "threads"}),
+                  with_baselines=a.with_baselines)
+        if a.dry_run:
+            from l2world.plan_resources import dry_run
+            dry_run(**kw, json_path=a.json)
+            return
         from l2world.demo_maze import demo_maze
-        demo_maze(a.out or "demo-maze", a.plan, 1.0 if a.scale is None else a.scale, a.set,
-                  a.seed, a.workers, a.threads, a.with_baselines, progress=not a.no_progress)
+        demo_maze(**kw, progress=not a.no_progress)
         return
+    from l2world.commands.train import presets
     from l2world.demo import demo
-    demo(a.out or "demo-out", 1 / 16 if a.scale is None else a.scale, a.eval_scale,
-         [p for i in (a.preset or ["cartpole", "cpu"]) for p in i.split(",")], a.set,
-         a.seed, a.workers, progress=not a.no_progress, diagnostics=not a.no_diagnostics)
+    kw.update(given(a, {"eval_scale": "eval_scale"}),
+              **({"presets": presets(a.preset)} if a.preset else {}))
+    demo(**kw, progress=not a.no_progress, diagnostics=not a.no_diagnostics)
 
 
 def add_parser(sub) -> None:
@@ -30,13 +37,16 @@ def add_parser(sub) -> None:
     d.add_argument("--scale", type=float, default=None,
                    help="training-set scale (cart-pole: 1/16 of the paper's sets; maze: 1 = "
                    "the plan's frames and steps)")
-    d.add_argument("--eval-scale", type=float, default=0.5, help="cart-pole: evaluation-set scale")
+    d.add_argument("--eval-scale", type=float,
+                   help=default_help("cart-pole: evaluation-set scale (default {})",
+                                     "l2world.demo:demo.eval_scale"))
     d.add_argument("--preset", nargs="+", default=None,
                    help="cart-pole: model presets (default: cartpole cpu)")
-    d.add_argument("--plan", default="cpu", choices=["cpu", "paper", "tiny", "tiny-frames"],
-                   help="maze: cpu (the top-down rung as raw cells, this machine), paper "
+    d.add_argument("--plan", choices=["cpu", "paper", "tiny", "tiny-frames"],
+                   help="maze: cpu (default: the top-down rung as raw cells, this machine), paper "
                    "(first-person, GPU), tiny / tiny-frames (smoke runs)")
-    d.add_argument("--threads", type=int, default=1, help="maze: torch threads per stage")
+    d.add_argument("--threads", type=int, help=default_help(
+        "maze: torch threads per stage (default {})", "l2world.demo_maze:demo_maze.threads"))
     d.add_argument("--dry-run", action="store_true",
                    help="maze: print the resource plan (frames, disk, RAM, GPU memory, time per "
                    "stage, each figure's source) and check the disk; runs nothing")
@@ -47,8 +57,10 @@ def add_parser(sub) -> None:
     d.add_argument("--with-baselines", action="store_true",
                    help="maze: also train and evaluate the dreamer and nwm baselines")
     d.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE")
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--workers", type=int, default=2,
-                   help="processes: data generation, and maze: models trained side by side")
+    d.add_argument("--seed", type=int, help=default_help(
+        "of every stage: data, model init, batches (default {})", "l2world.demo:demo.seed"))
+    d.add_argument("--workers", type=int, help=default_help(
+        "processes: data generation, and maze: models trained side by side (default {})",
+        "l2world.demo:demo.workers"))
     d.add_argument("--no-progress", action="store_true", help="no progress bars")
     d.set_defaults(func=run)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from l2world.cli_help import default_help, given
 from l2world.envs.errors import EnvError
 from l2world.envs.maze.env import Maze3DEnv
 from l2world.envs.maze.oracle import OracleAgent
@@ -120,9 +121,12 @@ def show_maze(
 
 
 def _show_maze_cmd(a: argparse.Namespace) -> None:
-    for path in show_maze(a.seed, a.out, steps=a.steps, resolution=a.resolution, gif=a.gif,
-                          frames=a.frames, texture_filter=a.texture_filter):  # fmt: skip
+    kw = given(a, {k: k for k in ("steps", "resolution", "frames", "texture_filter")})
+    for path in show_maze(a.seed, a.out, gif=a.gif, **kw):
         print(f"wrote {path}")
+
+
+_FN = "l2world.envs.maze.show:show_maze."
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -133,10 +137,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     m.add_argument("--seed", type=int, default=0, help="task sampler seed (and tour order)")
     m.add_argument("--out", required=True, metavar="FILE.png", help="PNG to write")
     m.add_argument("--gif", action="store_true", help="also write FILE.gif, one image per step")
-    m.add_argument("--steps", type=int, default=200, help="oracle steps")
-    m.add_argument("--resolution", type=int, default=96, help="first-person frame side, 32..512")
-    m.add_argument("--frames", type=int, default=8, help="first-person frames in the PNG")
-    m.add_argument("--texture-filter", choices=TEXTURE_FILTERS, default="mip",
+    m.add_argument("--steps", type=int,
+                   help=default_help("oracle steps (default {})", _FN + "steps"))
+    m.add_argument("--resolution", type=int, help=default_help(
+        "first-person frame side, 32..512 (default {})", _FN + "resolution"))
+    m.add_argument("--frames", type=int, help=default_help(
+        "first-person frames in the PNG (default {})", _FN + "frames"))
+    m.add_argument("--texture-filter", choices=TEXTURE_FILTERS,
                    help="texture lookup: mip (filtered, default) or nearest (the old renderer)")
     m.set_defaults(func=_show_maze_cmd)
     return s
