@@ -108,3 +108,28 @@ def test_help_shows_the_dataclass_and_signature_defaults(capsys):
         with pytest.raises(SystemExit):
             main(argv)
         assert want in " ".join(capsys.readouterr().out.split()), argv
+
+
+def test_diagnostic_options_default_to_none_and_give_the_configs_defaults():
+    """Every diagnostic's options but the common --device, --threads and --seed default to
+    None (those three are the contract of a diagnostic's run: one from outside this package
+    reads them from the options); no options give the config's
+    defaults, and an option named otherwise than its field reaches the field."""
+    from l2world.eval.diagnose import horizon, memory
+    from l2world.eval.diagnose.cli import diagnostic_parser
+    from l2world.eval.diagnose.registry import diagnostics
+    base = ["--run", "r", "--dataset", "d", "--out", "o"]
+    for name, d in diagnostics().items():
+        p = diagnostic_parser(d)
+        set_ = {a.dest for a in p._actions if a.default is not None and a.dest != "help"
+                and not isinstance(a, argparse._StoreTrueAction)}
+        assert set_ == {"device", "threads", "seed"}, name
+    for module, name, cls in ((horizon, "horizon", horizon.HorizonConfig),
+                              (memory, "memory-map", memory.MemoryConfig)):
+        assert module._config(diagnostic_parser(diagnostics()[name]).parse_args(base)) == cls()
+    p = diagnostic_parser(diagnostics()["horizon"])
+    got = horizon._config(p.parse_args([*base, "--restart-from", "7", "--restart-stride", "3",
+                                        "--windows", "2", "5", "--seed", "4"]))
+    assert got == horizon.HorizonConfig(t_min=7, stride=3, windows=(2, 5), seed=4)
+    p = diagnostic_parser(diagnostics()["memory-map"])
+    assert memory._config(p.parse_args([*base, "--envs", "2"])).n_envs == 2

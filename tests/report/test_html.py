@@ -155,11 +155,13 @@ def test_the_page_in_chromium_shows_the_diagnostics_given(image_runs, tmp_path):
     results = tmp_path / "results"
     shutil.copytree(image_runs["results"], results)
     run, ev, diag = image_runs["runs"][0], image_runs["data"]["eval"], results / "diag"
-    shuffle = read_json(diagnose_shuffle(run, ev, diag, ShuffleConfig((0.0, 0.5), (10, 20))))
+    shuffle = read_json(diagnose_shuffle(run, ev, diag, ShuffleConfig(fractions=(0.0, 0.5),
+                                                                      contexts=(10, 20))))
     assert shuffle["metric"] == "psnr"
     assert all(r["loss"]["seen"]["mean"] == 0 for r in shuffle["rows"] if r["fraction"] == 0)
     diagnose_horizon(run, ev, diag, HorizonConfig(windows=(1, 4, 16), stride=2))
-    pc = read_json(diagnose_predictive(run, ev, diag, PredictiveConfig((10,), 8, 16)))
+    pc = read_json(diagnose_predictive(run, ev, diag, PredictiveConfig(contexts=(10,), k_max=8,
+                                                                       sequences=16)))
     assert pc["error_metric"] == "pixel_mse" and pc["n_sequences"] == 16
     diagnose_memory(run, ev, diag, MemoryConfig(n_envs=2, per_env=3, include_seen=True))
     diagnose_checkpoints(run, [ev], diag, CheckpointsConfig(contexts=(1, 10)))

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from l2world.eval.aggregate import bme_pairs
+from l2world.eval.diagnose.cli import config_of, shown
 from l2world.eval.diagnose.common import (DiagnoseError, env_summary, header, open_eval,
                                           result_path, write_result)
 from l2world.eval.diagnose.figures import SPLIT_NAMES, cell, label, md_table
@@ -25,7 +26,7 @@ from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BMEConfig:
     t_min: int = 101  # the model's error at positions t >= t_min
     transitions: int = 256  # transitions per env scored by each simulator
@@ -62,12 +63,14 @@ def diagnose_bme(run, dataset, out, cfg: BMEConfig = BMEConfig(), checkpoint=Non
 
 
 def _arguments(p) -> None:
-    p.add_argument("--t-min", type=int, default=101, help="the model's error at t >= this")
-    p.add_argument("--transitions", type=int, default=256, help="transitions per env")
+    p.add_argument("--t-min", type=int, help="the model's error at t >= this (default "
+                   f"{shown(BMEConfig, 't_min')})")
+    p.add_argument("--transitions", type=int,
+                   help=f"transitions per env (default {shown(BMEConfig, 'transitions')})")
 
 
 def _config(a) -> BMEConfig:
-    return BMEConfig(a.t_min, a.transitions, a.batch_size or 512, a.seed)
+    return config_of(BMEConfig, a)
 
 
 def plot_bme_results(results, path) -> None:

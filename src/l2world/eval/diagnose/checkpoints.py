@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from l2world.eval.aggregate import error_in_range, error_vs_context
+from l2world.eval.diagnose.cli import config_of, shown
 from l2world.eval.diagnose.common import (SPLITS, DiagnoseError, header, open_eval,
                                           pick_metric, result_path, tolist, write_result)
 from l2world.eval.diagnose.figures import (SPLIT_NAMES, band, cell, log_limits, md_table,
@@ -136,16 +137,16 @@ def diagnose_checkpoints(run, datasets, out, cfg: CheckpointsConfig = Checkpoint
 
 
 def _arguments(p) -> None:
-    p.add_argument("--steps", nargs="+", type=int, default=[], metavar="STEP",
+    p.add_argument("--steps", nargs="+", type=int, metavar="STEP",
                    help="checkpoint steps (default: every snapshot of keep_every + the final)")
-    p.add_argument("--contexts", nargs="+", type=int, default=[1, 10, 100, 1000, 10000],
-                   metavar="T")
-    p.add_argument("--horizons", nargs="+", type=int, default=[1], metavar="K")
+    p.add_argument("--contexts", nargs="+", type=int, metavar="T",
+                   help=f"(default {shown(CheckpointsConfig, 'contexts')})")
+    p.add_argument("--horizons", nargs="+", type=int, metavar="K",
+                   help=f"(default {shown(CheckpointsConfig, 'horizons')})")
 
 
 def _run(a, command: str) -> list[Path]:
-    cfg = CheckpointsConfig(tuple(a.steps), tuple(a.contexts), tuple(a.horizons), a.metric,
-                            a.batch_size or 512, a.seed)
+    cfg = config_of(CheckpointsConfig, a)
     return diagnose_checkpoints(a.run, a.dataset, a.out, cfg, device=a.device,
                                 threads=a.threads, command=command)
 

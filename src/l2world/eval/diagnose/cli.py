@@ -6,6 +6,7 @@ building the parser for another command, or ``l2world --help``, does not pay for
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 from pathlib import Path
 
@@ -23,6 +24,25 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--seed", type=int, default=0, help="eval seed (part of the result's key)")
     p.add_argument("--batch-size", type=int, help="trajectories per batch")
+
+
+def config_of(cls, a: argparse.Namespace, renames: dict[str, str] | None = None):
+    """``cls`` (a diagnostic's frozen config) from the options given: each field from the
+    option of its name (``renames``: {field: option dest} where they differ) when that is not
+    None, lists as tuples; the others keep the dataclass's defaults, written there alone
+    (the options default to None)."""
+    kw = {}
+    for f in dataclasses.fields(cls):
+        v = getattr(a, (renames or {}).get(f.name, f.name), None)
+        if v is not None:
+            kw[f.name] = tuple(v) if isinstance(v, list) else v
+    return cls(**kw)
+
+
+def shown(cls, field: str) -> str:
+    """The default of ``cls.field`` as help text shows it: "1 10 100" for a tuple."""
+    v = next(f.default for f in dataclasses.fields(cls) if f.name == field)
+    return " ".join(map(str, v)) if isinstance(v, tuple) else str(v)
 
 
 def diagnostic_parser(d) -> argparse.ArgumentParser:

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from l2world.eval.control import horizon_control
+from l2world.eval.diagnose.cli import config_of, shown
 from l2world.eval.diagnose.common import (SPLITS, DiagnoseError, header, open_eval,
                                           pick_metric, result_path, write_result)
 from l2world.eval.diagnose.figures import SPLIT_NAMES, cell, label, loss_panels, md_table
@@ -31,7 +32,7 @@ from l2world.eval.metrics import metric_info
 from l2world.eval.results import read_results
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class HorizonConfig:
     windows: tuple[int, ...] = (1, 10, 100, 1000)  # w: steps of context the restart keeps
     t_min: int = 0  # first scored position t (0: the largest w that fits)
@@ -87,15 +88,16 @@ def diagnose_horizon(run, dataset, out, cfg: HorizonConfig = HorizonConfig(), ch
 
 
 def _arguments(p) -> None:
-    p.add_argument("--windows", nargs="+", type=int, default=[1, 10, 100, 1000], metavar="W")
-    p.add_argument("--restart-from", type=int, default=0, metavar="T",
+    p.add_argument("--windows", nargs="+", type=int, metavar="W",
+                   help=f"(default {shown(HorizonConfig, 'windows')})")
+    p.add_argument("--restart-from", type=int, metavar="T",
                    help="first scored position (default: the largest w that fits)")
-    p.add_argument("--restart-stride", type=int, default=10, metavar="N")
+    p.add_argument("--restart-stride", type=int, metavar="N",
+                   help=f"(default {shown(HorizonConfig, 'stride')})")
 
 
 def _config(a) -> HorizonConfig:
-    return HorizonConfig(tuple(a.windows), a.restart_from, a.restart_stride, a.metric,
-                         a.batch_size or 512, a.seed)
+    return config_of(HorizonConfig, a, {"t_min": "restart_from", "stride": "restart_stride"})
 
 
 def _curves(r):

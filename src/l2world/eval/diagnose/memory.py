@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from l2world.eval.diagnose.cli import config_of, shown
 from l2world.eval.diagnose.common import (DiagnoseError, header, open_eval, result_path,
                                           write_result)
 from l2world.eval.diagnose.figures import label, md_table, panels, plt, save
@@ -32,7 +33,7 @@ from l2world.eval.rollout import at
 from l2world.models.base import WorldModel
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MemoryConfig:
     layers: tuple[int, ...] = ()  # 1-based layers; () = 1, L/3, 2L/3, L
     n_envs: int = 4  # environments
@@ -149,17 +150,19 @@ def diagnose_memory(run, dataset, out, cfg: MemoryConfig = MemoryConfig(), check
 
 
 def _arguments(p) -> None:
-    p.add_argument("--layers", nargs="+", type=int, default=[], metavar="L",
+    p.add_argument("--layers", nargs="+", type=int, metavar="L",
                    help="1-based layers (default 1, L/3, 2L/3, L)")
-    p.add_argument("--envs", type=int, default=4, help="environments (default 4)")
-    p.add_argument("--per-env", type=int, default=3, help="trajectories per env (default 3)")
+    p.add_argument("--envs", type=int,
+                   help=f"environments (default {shown(MemoryConfig, 'n_envs')})")
+    p.add_argument("--per-env", type=int,
+                   help=f"trajectories per env (default {shown(MemoryConfig, 'per_env')})")
     p.add_argument("--include-seen", action="store_true", help="also training-set envs")
-    p.add_argument("--max-points", type=int, default=200, help="memory states per trajectory")
+    p.add_argument("--max-points", type=int, help="memory states per trajectory (default "
+                   f"{shown(MemoryConfig, 'max_points')})")
 
 
 def _config(a) -> MemoryConfig:
-    return MemoryConfig(tuple(a.layers), a.envs, a.per_env, a.include_seen, a.max_points,
-                        seed=a.seed)
+    return config_of(MemoryConfig, a, {"n_envs": "envs"})
 
 
 def plot_memory(r: dict, path) -> None:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from scipy import stats
 
+from l2world.eval.diagnose.cli import config_of, shown
 from l2world.eval.diagnose.common import (ERROR_METRICS, DiagnoseError, env_summary, header,
                                           loss, open_eval, pick_metric, result_path, tolist,
                                           write_result)
@@ -33,7 +34,7 @@ from l2world.eval.rollout import at, stream_rollouts
 from l2world.models.base import WorldModel, copy_state
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PredictiveConfig:
     contexts: tuple[int, ...] = (10, 100, 1000)  # T, the replaced position (those that fit)
     k_max: int = 8  # offsets k = 1 .. k_max after the replaced frame
@@ -148,14 +149,16 @@ def diagnose_predictive(run, dataset, out, cfg: PredictiveConfig = PredictiveCon
 
 
 def _arguments(p) -> None:
-    p.add_argument("--contexts", nargs="+", type=int, default=[10, 100, 1000], metavar="T")
-    p.add_argument("--k-max", type=int, default=8, help="offsets k = 1..K after o_T")
-    p.add_argument("--sequences", type=int, default=256, help="trajectories (default 256)")
+    p.add_argument("--contexts", nargs="+", type=int, metavar="T",
+                   help=f"(default {shown(PredictiveConfig, 'contexts')})")
+    p.add_argument("--k-max", type=int, help="offsets k = 1..K after o_T (default "
+                   f"{shown(PredictiveConfig, 'k_max')})")
+    p.add_argument("--sequences", type=int,
+                   help=f"trajectories (default {shown(PredictiveConfig, 'sequences')})")
 
 
 def _config(a) -> PredictiveConfig:
-    return PredictiveConfig(tuple(a.contexts), a.k_max, a.sequences, a.metric,
-                            a.batch_size or 64, a.seed)
+    return config_of(PredictiveConfig, a)
 
 
 def plot_predictive(r: dict, path) -> None:

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from l2world.eval.diagnose.cli import config_of, shown
 from l2world.eval.diagnose.common import (DiagnoseError, env_summary, header, loss, open_eval,
                                           pick_metric, result_path, write_result)
 from l2world.eval.diagnose.figures import SPLIT_NAMES, cell, label, loss_panels, md_table
@@ -33,7 +34,7 @@ from l2world.eval.rollout import at
 from l2world.models.base import WorldModel
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ShuffleConfig:
     fractions: tuple[float, ...] = (0.2, 0.5)  # f: fraction of the context's observations moved
     contexts: tuple[int, ...] = (10, 100, 1000)  # T (those < L)
@@ -151,17 +152,20 @@ def diagnose_shuffle(run, dataset, out, cfg: ShuffleConfig = ShuffleConfig(), ch
 
 
 def _arguments(p) -> None:
-    p.add_argument("--fractions", nargs="+", type=float, default=[0.2, 0.5], metavar="F",
-                   help="fraction of the context's observations moved (default 0.2 0.5)")
-    p.add_argument("--contexts", nargs="+", type=int, default=[10, 100, 1000], metavar="T")
-    p.add_argument("--max-trajectories", type=int, default=0, help="0: all")
-    p.add_argument("--positions", type=int, default=8, metavar="P",
-                   help="scored windows per trajectory and T (default 8; 1: the prefix only)")
+    p.add_argument("--fractions", nargs="+", type=float, metavar="F",
+                   help="fraction of the context's observations moved (default "
+                   f"{shown(ShuffleConfig, 'fractions')})")
+    p.add_argument("--contexts", nargs="+", type=int, metavar="T",
+                   help=f"(default {shown(ShuffleConfig, 'contexts')})")
+    p.add_argument("--max-trajectories", type=int, help="0: all (default "
+                   f"{shown(ShuffleConfig, 'max_trajectories')})")
+    p.add_argument("--positions", type=int, metavar="P",
+                   help="scored windows per trajectory and T (default "
+                   f"{shown(ShuffleConfig, 'positions')}; 1: the prefix only)")
 
 
 def _config(a) -> ShuffleConfig:
-    return ShuffleConfig(tuple(a.fractions), tuple(a.contexts), a.metric, a.batch_size or 64,
-                         a.max_trajectories, a.seed, a.positions)
+    return config_of(ShuffleConfig, a)
 
 
 def _curves(r):
