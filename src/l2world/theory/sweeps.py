@@ -29,7 +29,7 @@ SWEEPS = ("envs", "complexity", "diversity", "iwl")
 T_DENSE = np.unique(np.round(10 ** np.arange(0, 12.0001, 0.025)))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BoundsConfig:
     """``l2world theory bounds``: the base family, the Monte Carlo and the sweeps."""
 

@@ -34,7 +34,7 @@ from l2world.data.writer import write_manifest
 from l2world.errors import L2WorldError
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TransferConfig:
     fractions: tuple[float, ...] = (0.1, 0.3, 1.0)  # of the training set's trajectories
     vae_preset: str = "cpu32"  # train-vae preset for the optimisation (architecture: maze run's)
