@@ -18,7 +18,7 @@ import l2world.models.ops.gsa as gsa_ops
 from l2world.data.maze_topdown import _spec
 from l2world.models.ops.gsa.chunk import gsa_chunk_path
 from l2world.train.config import build_run_config
-from l2world.train.run import build_model
+from l2world.runs import build_model
 from l2world.train.trainer import accumulate
 
 REPEATS = int(sys.argv[1]) if len(sys.argv) > 1 else 5

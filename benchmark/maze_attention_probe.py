@@ -20,8 +20,8 @@ import torch
 from l2world.data.format import ShardedDataset
 from l2world.data.revisits import OLD_LAG, recall_lag
 from l2world.models.attention import CausalSelfAttention
-from l2world.train.data import gather, to_tensors
-from l2world.train.run import load_run
+from l2world.data.batches import gather, to_tensors
+from l2world.runs import load_run
 
 
 def match_matrix(obs: np.ndarray, action: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ from l2world.data.revisits import TAGS, recall_tag
 from l2world.data.spec import spec_of
 from l2world.eval.references import LAG, RECALL, ideal_name, reference_errors
 from l2world.eval.stats import env_mean_ci
-from l2world.train.data import gather
+from l2world.data.batches import gather
 
 
 def measure(path: str, t_min: int = 101) -> dict:

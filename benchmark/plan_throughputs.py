@@ -25,7 +25,7 @@ from l2world.data.maze import generate_maze
 from l2world.data.maze_sets import custom_name
 from l2world.data.maze_topdown import generate_topdown, topdown_spec
 from l2world.train.config import build_run_config
-from l2world.train.run import build_model
+from l2world.runs import build_model
 from l2world.train.trainer import accumulate
 
 OUT = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("docs/bench/plan.json")

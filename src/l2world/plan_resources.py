@@ -169,7 +169,7 @@ def _latent_spec(z: int, n_actions: int, vae_cfg: dict):
 def _build(cfg, spec, device: str = "cpu"):
     import torch
 
-    from l2world.train.run import build_model
+    from l2world.runs import build_model
     with torch.device(device):
         return build_model(cfg, spec)
 

@@ -8,7 +8,7 @@ from l2world.bench.world_models import bench_world_models, family_spec, paramete
 from l2world.cli import parser
 from l2world.config import ConfigError
 from l2world.train.config import build_run_config
-from l2world.train.run import build_model
+from l2world.runs import build_model
 
 
 def test_rows_count_the_parameters_of_the_trained_models():

@@ -14,7 +14,7 @@ from l2world.data.frame_store import ChunkedArray, EncodedArray, parse_store
 from l2world.data.maze import generate_maze
 from l2world.data.parts import join_parts
 from l2world.data.verify import verify_dataset
-from l2world.train.data import gather
+from l2world.data.batches import gather
 
 # cpu-few-s at this scale: 4 trajectories x 100 steps at 32 px, two per shard: 2 shards
 TINY = {"scale": 0.004, "progress": False, "shard_frames": 200}

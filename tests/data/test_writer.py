@@ -10,7 +10,7 @@ from helpers import tiny_dataset
 from l2world.data.format import DatasetError, read_json
 from l2world.data.spec import (CARTPOLE_ENV_TABLE, TASK_ENV_TABLE, EnvTable, env_table_of)
 from l2world.data.writer import write_manifest
-from l2world.train.run import env_ids
+from l2world.runs import env_ids
 
 ORDER = ["format", "schema_version", "kind", "name", "split", "l2world_version", "config",
          "envs_file", "env_overlap_with_training_sets", "spec", "manifest_version", "env_key",

@@ -28,7 +28,7 @@ from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
 from l2world.models.base import ModelError, WorldModel, copy_state
 from l2world.report.report import report
-from l2world.train.data import gather
+from l2world.data.batches import gather
 from l2world.train.trainer import train
 
 
@@ -160,7 +160,7 @@ def test_horizon_restart_covering_the_whole_context_loses_nothing(setup, tmp_pat
 
 @pytest.mark.slow
 def test_horizon_of_a_last_4_frames_model_is_flat_beyond_4(setup, tmp_path, monkeypatch):
-    from l2world.train.run import load_run
+    from l2world.runs import load_run
 
     def patched(run, checkpoint=None, device="cpu"):
         model, meta = load_run(run, checkpoint, device)
@@ -254,7 +254,7 @@ def test_memory_features_are_the_gsa_state_of_every_layer(setup):
 
 
 def test_a_model_without_memory_is_refused_by_name(setup, tmp_path, monkeypatch):
-    from l2world.train.run import load_run
+    from l2world.runs import load_run
 
     def patched(run, checkpoint=None, device="cpu"):
         model, meta = load_run(run, checkpoint, device)

@@ -7,7 +7,7 @@ from l2world.data.format import ShardedDataset
 from l2world.eval.aggregate import error_vs_context, log_bins, mean_ci
 from l2world.eval.bme import best_matching_error
 from l2world.eval.evaluate import evaluate, stream_errors
-from l2world.train.run import load_run
+from l2world.runs import load_run
 from l2world.eval.results import read_results
 from l2world.report.report import report
 from l2world.train.trainer import train

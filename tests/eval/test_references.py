@@ -16,7 +16,7 @@ from l2world.envs.maze.textures import make_textures
 from l2world.envs.maze.topdown import FORWARD, RIGHT, TopDownView, window_cells
 from l2world.eval.references import (MEMORIES, ideal_errors, ideal_name, recall_errors,
                                      reference_errors)
-from l2world.train.data import gather
+from l2world.data.batches import gather
 
 TEX = make_textures(n=MazeSamplerConfig().n_textures, size=64)
 N, SIDE = 41, 38  # a ring corridor one cell inside the border: 4 legs of 38 moves

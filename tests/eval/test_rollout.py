@@ -12,7 +12,7 @@ from l2world.eval.evaluate import EvalConfig, EvalError
 from l2world.eval.rollout import mask_invalid, naive_rollouts, stream_rollouts
 from l2world.models.base import ModelError, WorldModel, model_names
 from l2world.models.vae import VAEConfig
-from l2world.train.run import build_model
+from l2world.runs import build_model
 
 L = 23  # odd trajectory length: contexts 1, 4, 9, 17 with k up to 5 partly do not fit
 CONTEXTS, HORIZONS = (1, 4, 9, 17, 100), (1, 2, 3, 5)

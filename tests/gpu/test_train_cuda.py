@@ -19,7 +19,7 @@ from helpers import tiny_config  # noqa: E402
 from l2world.data.format import ShardedDataset  # noqa: E402
 from l2world.data.spec import spec_of  # noqa: E402
 from l2world.models.base import model_names  # noqa: E402
-from l2world.train.run import build_model, load_run  # noqa: E402
+from l2world.runs import build_model, load_run  # noqa: E402
 from l2world.train.trainer import train  # noqa: E402
 
 pytestmark = [pytest.mark.gpu, pytest.mark.skipif(

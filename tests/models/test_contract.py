@@ -20,7 +20,7 @@ from l2world.models.base import (DEFAULT_MODEL, ModelError, WorldModel, default_
                                  get_model, model_names)
 from l2world.report.report import report
 from l2world.train.encode import encode_dataset
-from l2world.train.run import load_run
+from l2world.runs import load_run
 from l2world.train.trainer import train
 from l2world.train.vae import train_vae
 from l2world.train.vae_config import PRESETS as VAE_PRESETS
@@ -138,7 +138,8 @@ def test_a_model_refuses_data_it_cannot_use(tmp_path):
 def test_fine_tune_with_another_vae_swapped_in(tmp_path):
     """The transfer recipe: a model trained on one VAE's latents initialises a model on another
     VAE's latents; the transition weights are copied, the new VAE is kept."""
-    from l2world.train.run import build_model, init_from
+    from l2world.runs import build_model
+    from l2world.train.run import init_from
     from l2world.data.format import ShardedDataset
     from l2world.data.spec import spec_of
     a = _image(tmp_path / "a")

@@ -16,8 +16,8 @@ from l2world.data.format import ShardedDataset
 from l2world.eval.results import read_results, result_files
 from l2world.models.vae import frames_to_input, psnr
 from l2world.report.strips import Pictures, StripsConfig, StripsError, rollouts, strips
-from l2world.train.data import gather, to_tensors
-from l2world.train.run import load_run
+from l2world.data.batches import gather, to_tensors
+from l2world.runs import load_run
 from l2world.train.trainer import train
 
 

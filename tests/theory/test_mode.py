@@ -11,7 +11,7 @@ import torch
 from l2world.config import ConfigError
 from l2world.errors import L2WorldError
 from l2world.eval.results import read_results
-from l2world.theory.mode import (REFERENCES, SignalAt, WorldModel, WorldModelConfig,
+from l2world.theory.mode import (REFERENCES, SignalAt, TokenModel, TokenModelConfig,
                                  diagnose, evaluate_run, fit_lambda, load_run, log_bins,
                                  prefix_counts, preset_config, run_mode, train_model, verdict)
 from l2world.theory.mode_cli import add_mode_parser
@@ -27,7 +27,7 @@ def _parser():
 
 def test_forward_matches_step():
     torch.manual_seed(0)
-    m = WorldModel(WorldModelConfig(n_states=5, n_actions=3, d_model=16, n_layers=2,
+    m = TokenModel(TokenModelConfig(n_states=5, n_actions=3, d_model=16, n_layers=2,
                                     n_heads=2, n_slots=4)).eval()
     s, a = torch.randint(0, 5, (3, 37)), torch.randint(0, 3, (3, 37))
     with torch.no_grad():
@@ -43,7 +43,7 @@ def test_forward_matches_step():
 def test_segments_continue_exactly(token):
     """forward over two segments with the carried state == one forward == step by step."""
     torch.manual_seed(1)
-    m = WorldModel(WorldModelConfig(n_states=3, n_actions=2, d_model=16, n_layers=2,
+    m = TokenModel(TokenModelConfig(n_states=3, n_actions=2, d_model=16, n_layers=2,
                                     n_heads=2, n_slots=4, token=token)).eval()
     s, a = torch.randint(0, 3, (2, 41)), torch.randint(0, 2, (2, 41))
     with torch.no_grad():
@@ -63,7 +63,7 @@ def test_transition_token_sees_the_previous_step():
     with the state-action token it does not."""
     torch.manual_seed(2)
     for token, differs in (("transition", True), ("state-action", False)):
-        m = WorldModel(WorldModelConfig(n_states=3, n_actions=2, d_model=8, n_layers=1,
+        m = TokenModel(TokenModelConfig(n_states=3, n_actions=2, d_model=8, n_layers=1,
                                         n_heads=2, n_slots=2, token=token))
         s, a = torch.tensor([[0, 1], [2, 1]]), torch.tensor([[0, 1], [1, 1]])
         x = m._tokens(s, a, *m._previous(s, a, None))
@@ -274,20 +274,36 @@ def test_terminated_parallel_run_keeps_finished_models_and_resumes(tmp_path):
 
 
 @pytest.mark.slow
-def test_terminated_single_process_run_exits_130(tmp_path, monkeypatch, capsys):
+def test_terminated_single_process_run_exits_130_and_resumes_to_the_same_model(
+        tmp_path, monkeypatch, capsys):
     """One model, trained in the CLI's own process: SIGTERM at its step 3 ends the command
-    with exit 130 and leaves no half-written run dir."""
+    with exit 130 after a checkpoint (the one training loop), leaves no half-written model,
+    and the same command resumes it to the weights and losses of an uninterrupted run."""
     from l2world import cli
     from l2world.theory import mode
 
+    args = ["theory", "mode", "--preset", "tiny", "--set", "steps=12", "env_counts=[2]"]
     train = mode.train_model
-    monkeypatch.setattr(mode, "train_model", lambda *a, **k: train(
-        *a, **{**k, "on_step": SignalAt(2, 3)}))
-    code = cli.main(["theory", "mode", "--out", str(tmp_path), "--preset", "tiny",
-                     "--set", "steps=50", "env_counts=[2]"])
-    assert code == 130 and "interrupted: terminated" in capsys.readouterr().err
-    assert not (tmp_path / "runs/gsa-E2/model.pt").exists()
-    assert not (tmp_path / "runs/gsa-E2/config.json").exists()
+    with monkeypatch.context() as m:
+        m.setattr(mode, "train_model", lambda *a, **k: train(
+            *a, **{**k, "on_step": SignalAt(2, 3)}))
+        assert cli.main(args + ["--out", str(tmp_path / "k")]) == 130
+    assert "interrupted: stopped at step 3; checkpoint saved" in capsys.readouterr().err
+    run = tmp_path / "k/runs/gsa-E2"
+    assert not (run / "model.pt").exists() and not (run / "config.json").exists()
+    assert torch.load(run / "ckpt.pt", weights_only=False)["step"] == 3
+    with pytest.raises(L2WorldError, match="a checkpoint of another config .differs in lr"):
+        train_model(preset_config("tiny", steps=12, env_counts=(2,), lr=0.5), 2, run=run)
+    assert cli.main(args + ["--out", str(tmp_path / "k")]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "full")]) == 0
+    full = tmp_path / "full/runs/gsa-E2"
+    a, b = (torch.load(d / "model.pt", weights_only=True) for d in (full, run))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["losses"] == json.loads((full / "config.json").read_text())["losses"]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == list(range(1, 13))  # every step logged once
+    assert [r["loss"] for r in rows] == meta["losses"] and not (run / "ckpt.pt").exists()
 
 
 @pytest.mark.slow

@@ -14,7 +14,8 @@ import pytest
 from l2world.data import format as fmt
 from l2world.data.format import FORMAT, DatasetError, ShardedDataset, write_shard
 from l2world.errors import L2WorldError
-from l2world.train.data import BatchLoader, gather, to_tensors
+from l2world.data.batches import gather, to_tensors
+from l2world.train.data import BatchLoader
 
 T_LONG = 10_000
 

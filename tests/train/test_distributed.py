@@ -15,7 +15,7 @@ import torch
 from helpers import tiny_config, tiny_dataset
 from l2world.data.format import ShardedDataset
 from l2world.train.data import batch_indices
-from l2world.train.run import load_run
+from l2world.runs import load_run
 from l2world.train.trainer import train
 
 TESTS = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -12,7 +12,7 @@ import pytest
 from helpers import tiny_config, tiny_dataset
 from l2world import locks
 from l2world.cli import main
-from l2world.train.run import RunError
+from l2world.runs import RunError
 from l2world.train.trainer import train
 
 
@@ -116,7 +116,7 @@ def test_a_checkpoint_from_before_a_new_model_option_still_loads(tmp_path):
     """A model option added later (here: the recall levers' lookup_init) with its default
     keeps old checkpoints loading; another value is still refused."""
     import torch
-    from l2world.train.run import load_run
+    from l2world.runs import load_run
     data, run = tiny_dataset(tmp_path), tmp_path / "run"
     train(tiny_config(), data, run, progress=False)
     ckpt = torch.load(run / "ckpt.pt", weights_only=False)

@@ -11,7 +11,7 @@ import torch
 
 from helpers import tiny_config, tiny_dataset
 from l2world.config import ConfigError
-from l2world.train.run import RunError, load_run
+from l2world.runs import RunError, load_run
 from l2world.train.trainer import accumulate, lr_at, train
 
 
@@ -141,8 +141,8 @@ def test_block_recurrence_carries_state_across_segments(data):
     the gradients differ only because backpropagation is truncated at the cuts."""
     from l2world.data.format import ShardedDataset
     from l2world.data.spec import spec_of
-    from l2world.train.data import gather, to_tensors
-    from l2world.train.run import build_model
+    from l2world.data.batches import gather, to_tensors
+    from l2world.runs import build_model
     ds = ShardedDataset(data)
     b = to_tensors(gather(ds, np.arange(4), None, 200, ["obs", "action", "reset", "terminated"]))
     torch.manual_seed(0)
@@ -202,19 +202,21 @@ def test_bf16_autocast_trains_and_auto_means_cuda_only(data, tmp_path):
 
 def test_checkpoint_carries_the_cuda_rng_state_where_cuda_trains(data, tmp_path, monkeypatch):
     """Image-model masks and NWM noise are drawn on the training device, so a CUDA resume is
-    exact only if the checkpoint carries that device's generator (tests/gpu checks it for real)."""
-    from l2world.train import run as run_mod
+    exact only if the checkpoint carries that device's generator (tests/gpu checks it for real);
+    numpy's and python's global generators are carried too."""
+    from l2world.train import loop
     ckpt = torch.load(train(tiny_config(max_steps=1), data, tmp_path / "r", progress=False)
                       / "ckpt.pt", weights_only=False)
     assert ckpt["cuda_rng"] is None and ckpt["torch_rng"].dtype == torch.uint8  # on a CPU
+    assert ckpt["numpy_rng"][0] == "MT19937" and len(ckpt["python_rng"]) == 3  # every RNG
     fake, seen = torch.arange(8, dtype=torch.uint8), []
-    monkeypatch.setattr(run_mod.torch.cuda, "get_rng_state", lambda device: fake)
-    monkeypatch.setattr(run_mod.torch.cuda, "set_rng_state",
+    monkeypatch.setattr(loop.torch.cuda, "get_rng_state", lambda device: fake)
+    monkeypatch.setattr(loop.torch.cuda, "set_rng_state",
                         lambda state, device: seen.append((state, device)))
     cuda = torch.device("cuda", 1)
-    states = run_mod.torch_rng_states(cuda)
+    states = loop.rng_states(cuda)
     assert states["cuda_rng"] is fake
-    run_mod.restore_torch_rng(states, cuda)
+    loop.restore_rng(states, cuda)
     assert seen == [(fake, cuda)]
-    run_mod.restore_torch_rng(states, torch.device("cpu"))  # a CPU resume leaves CUDA alone
+    loop.restore_rng(states, torch.device("cpu"))  # a CPU resume leaves CUDA alone
     assert len(seen) == 1

@@ -9,7 +9,8 @@ import torch
 from helpers import tiny_config
 from l2world.data.spec import DataSpec
 from l2world.data.format import write_json_atomic
-from l2world.train.run import RunError, build_model, init_from
+from l2world.runs import RunError, build_model
+from l2world.train.run import init_from
 
 
 def _source(tmp_path, spec):
@@ -74,7 +75,7 @@ def test_transfer_chain_tiny(tmp_path, monkeypatch):
     from l2world.train import trainer
     from l2world.train.encode import encode_dataset
     from l2world.train.transfer import PRESETS, TransferConfig, run_transfer
-    from l2world.train.run import load_run
+    from l2world.runs import load_run
     from l2world.train.vae import train_vae
     from l2world.train.vae_config import PRESETS as VAE_PRESETS
     from l2world.train.vae_config import VAETrainConfig

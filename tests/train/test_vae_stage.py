@@ -185,3 +185,9 @@ def test_cli_train_vae_and_encode(data, tmp_path, capsys):
     assert main(["train-vae", "--dataset", str(data), "--out", str(tmp_path / "r2"),
                  "--preset", "tiny", "--set", "kl_weight=-1", "--no-progress"]) == 2
     assert "kl_weight" in capsys.readouterr().err
+
+
+def test_nan_loss_stops_the_run_naming_the_step(data, tmp_path):
+    with pytest.raises(VAERunError, match="at step 2 is not finite.*lower lr"):
+        train_vae(tiny(lr=float("inf")), data, tmp_path / "nan", progress=False)
+    assert not (tmp_path / "nan/ckpt.pt").exists()  # no checkpoint of diverged weights

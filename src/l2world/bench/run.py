@@ -68,7 +68,7 @@ def bench_train(presets=("cartpole",), steps: int = 20, compile_modes=(False, Tr
 
     from l2world.data.spec import cartpole_spec
     from l2world.train.config import build_run_config
-    from l2world.train.run import build_model
+    from l2world.runs import build_model
     from l2world.train.trainer import accumulate
     cfg = build_run_config("l2world-raw", presets)
     B, T = cfg.optim.batch_size, 200

@@ -22,7 +22,7 @@ from l2world.data.spec import DataSpec, cartpole_spec
 from l2world.models.base import baseline_names
 from l2world.models.vae import VAEConfig
 from l2world.train.config import build_run_config
-from l2world.train.run import build_model
+from l2world.runs import build_model
 from l2world.train.trainer import accumulate
 
 # (presets, spec, L2World model, T of a training window): the CPU presets of both families

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from l2world.atomic import atomic_write
 from l2world.errors import L2WorldError
 
 FORMAT = "l2world-dataset"
@@ -53,14 +54,7 @@ def sha256_file(path: Path, block: int = 1 << 22) -> str:
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    # pid and a random tag: parts on several machines may write one shared directory
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}.{os.urandom(4).hex()}")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=False)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=1) + "\n"))
 
 
 def read_json(path: Path) -> dict:

@@ -37,8 +37,8 @@ from l2world.eval import memory
 from l2world.eval.results import ResultsWriter, check_run_name
 from l2world.eval.rollout import Stream, at, stream_rollouts
 from l2world.models.base import WorldModel
-from l2world.train.data import gather, to_tensors
-from l2world.train.run import load_run
+from l2world.data.batches import gather, to_tensors
+from l2world.runs import load_run
 
 
 class EvalError(L2WorldError, ValueError):

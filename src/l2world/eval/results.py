@@ -21,6 +21,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from l2world.atomic import replace_durably
 from l2world.errors import L2WorldError
 
 
@@ -106,7 +107,7 @@ class ResultsWriter:
                 ("k", np.int32), ("metric", np.int32), ("value", np.float64))})
         self._flush()
         self.writer.close()
-        os.replace(self.tmp, self.path)
+        replace_durably(self.tmp, self.path)
         return self.path
 
     def abort(self) -> None:

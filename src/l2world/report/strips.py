@@ -29,8 +29,8 @@ from l2world.data.spec import env_table_of, spec_of
 from l2world.errors import L2WorldError
 from l2world.models.base import WorldModel, copy_state
 from l2world.models.vae import frames_to_input, psnr
-from l2world.train.data import gather, to_tensors
-from l2world.train.run import load_run
+from l2world.data.batches import gather, to_tensors
+from l2world.runs import load_run
 
 
 

@@ -40,7 +40,9 @@ order; the family and the evaluation trajectories stay), aggregated over seeds i
 ``theory.mode_report``, which also writes the figures and the report.
 
 Run directory (``save_run``/``load_run``): ``config.json`` (family, model and train configs,
-loss curve) and ``model.pt`` (state dict), both written atomically.
+loss curve), ``model.pt`` (state dict), both written atomically, and ``metrics.jsonl`` (the
+loss of every step). While it trains it holds ``ckpt.pt`` instead of the first two (the one
+training loop, ``train.loop``): a killed model resumes from its last checkpoint.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ import dataclasses
 import json
 import os
 import signal
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -59,6 +62,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from l2world.atomic import atomic_write
 from l2world.config import ConfigError
 from l2world.errors import L2WorldError
 from l2world.models.sequence import SequenceConfig, SequenceModel
@@ -68,6 +72,7 @@ from l2world.theory.mdp import FamilySpec, base_tensor, make_family
 IDEALS = ("ER-argmax", "ER-bayes", "EL-counts", "EL-bayes")
 # context-free reference: the mean of the training envs, p_bar(. | s, a) (ER-bayes at t = 0)
 REFERENCES = (*IDEALS, "prior")
+CKPT_EVERY = 100  # training steps between checkpoints (a model trains for ~1000)
 
 
 # ----------------------------------------------------------------------------- configs
@@ -88,7 +93,7 @@ class ModeConfig:
     n_layers: int = 2
     n_heads: int = 4
     n_slots: int = 16
-    token: str = "transition"      # "transition" or "state-action" (see WorldModel)
+    token: str = "transition"      # "transition" or "state-action" (see TokenModel)
     steps: int = 1000              # AdamW steps
     batch_size: int = 32           # trajectories per step (each from a random training env)
     seq_len: int = 128             # T transitions per training/eval trajectory
@@ -112,14 +117,14 @@ class ModeConfig:
         if not self.env_counts or min(self.env_counts) < 1:
             raise ConfigError(f"ModeConfig.env_counts: must be >= 1, got {self.env_counts!r}")
         self.spec(self.env_counts[0])   # FamilySpec validates the family fields
-        self.model_config()             # and WorldModelConfig the token
+        self.model_config()             # and TokenModelConfig the token
 
     def spec(self, n_envs: int) -> FamilySpec:
         return FamilySpec(n_states=self.n_states, n_actions=self.n_actions, n_envs=int(n_envs),
                           diversity=self.diversity, n_unseen=self.n_unseen, seed=self.seed)
 
-    def model_config(self) -> "WorldModelConfig":
-        return WorldModelConfig(self.n_states, self.n_actions, self.d_model, self.n_layers,
+    def model_config(self) -> "TokenModelConfig":
+        return TokenModelConfig(self.n_states, self.n_actions, self.d_model, self.n_layers,
                                 self.n_heads, self.n_slots, self.token)
 
 
@@ -145,14 +150,14 @@ TOKENS = ("transition", "state-action")
 
 
 @dataclass(frozen=True)
-class WorldModelConfig:
+class TokenModelConfig:
     n_states: int = 4      # |S|: input states and output classes
     n_actions: int = 2     # |A|
     d_model: int = 32      # D
     n_layers: int = 2
     n_heads: int = 4
     n_slots: int = 16
-    token: str = "transition"   # see WorldModel
+    token: str = "transition"   # see TokenModel
 
     def __post_init__(self):
         if self.token not in TOKENS:
@@ -166,14 +171,21 @@ class WorldModelConfig:
 # ----------------------------------------------------------------------------- model
 
 
-class WorldModel(nn.Module):
+class TokenModel(nn.Module):
     """(states [B, T], actions [B, T]) int64 -> logits of s_{t+1} [B, T, S].
+
+    Not one of the registered world models (``models.base``): those predict observations of
+    a dataset's spec (raw vectors or frames, with their losses), this one classifies a discrete
+    next state from integer tokens with its own embeddings, and building it through the
+    registry would draw its initial weights in another order, so the documented numbers
+    (docs/theory-mode.md) would not repeat. Its sequence stack is the project's
+    ``SequenceModel``; its training loop the project's one (``train.loop``).
 
     The recurrent state is (sequence-model state, last s [B], last a [B]), or None at the start
     of a trajectory; ``forward`` on a segment continues from it exactly as ``step`` does.
     """
 
-    def __init__(self, cfg: WorldModelConfig):
+    def __init__(self, cfg: TokenModelConfig):
         super().__init__()
         self.config = cfg
         self.emb_s = nn.Embedding(cfg.n_states, cfg.d_model)
@@ -257,71 +269,101 @@ class SignalAt:
     def __call__(self, n_envs: int, step: int) -> None:
         if (n_envs, step) != (self.n_envs, self.step):
             return
+        if self.parent:  # the parent's terminate() must end this worker, not stop its loop
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
         os.kill(os.getppid() if self.parent else os.getpid(), signal.SIGTERM)
         while self.parent:
             time.sleep(1)
 
 
-def train_model(cfg: ModeConfig, n_envs: int, log=None,
-                on_step=None) -> tuple[WorldModel, list[float]]:
-    """Cross-entropy training on fresh trajectories of the family's first n_envs envs;
-    ``on_step(n_envs, step)`` is called after every optimiser step (1-based)."""
+def train_model(cfg: ModeConfig, n_envs: int, log=None, on_step=None,
+                run: Path | None = None) -> tuple[TokenModel, list[float]]:
+    """Cross-entropy training on fresh trajectories of the family's first n_envs envs, in
+    the one training loop (``train.loop``): ``run`` gets its ``ckpt.pt`` (every
+    ``CKPT_EVERY`` steps and on SIGINT/SIGTERM, which then raise ``Stopped``) and
+    ``metrics.jsonl``, and a rerun resumes from the checkpoint to the same weights; without
+    ``run`` a temporary directory holds them. ``on_step(n_envs, step)`` is called after every
+    optimiser step (1-based)."""
+    if run is None:
+        with tempfile.TemporaryDirectory(prefix="l2world-mode-") as tmp:
+            return train_model(cfg, n_envs, log, on_step, Path(tmp))
+    from l2world.train.loop import check_finite, restore_rng, rng_states, run_loop, save_atomic
     torch.set_num_threads(cfg.threads)
     torch_seed, rng = _training_streams(cfg, n_envs)
     torch.manual_seed(torch_seed)
     P = make_family(cfg.spec(n_envs)).train
-    model = WorldModel(cfg.model_config())
+    model = TokenModel(cfg.model_config())
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.steps,
                                                 pct_start=0.1)
-    losses = []
-    for i in range(cfg.steps):
+    run, cpu = Path(run), torch.device("cpu")
+    run.mkdir(parents=True, exist_ok=True)
+    mode, step, losses = json.loads(json.dumps(dataclasses.asdict(cfg))), 0, []
+    ckpt = torch.load(run / "ckpt.pt", weights_only=False) if (run / "ckpt.pt").exists() else None
+    if ckpt is not None:
+        if changed := _changed_keys(ckpt["mode"], mode):
+            raise L2WorldError(f"{run}: a checkpoint of another config (differs in "
+                               f"{', '.join(changed)}); choose another --out")
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        rng.bit_generator.state = ckpt["rng"]
+        restore_rng(ckpt, cpu)
+        step, losses = ckpt["step"], list(ckpt["losses"])
+
+    def save(path: Path):
+        save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                     "scheduler": sched.state_dict(), "step": step, "losses": losses,
+                     "rng": rng.bit_generator.state, **rng_states(cpu), "mode": mode}, path)
+
+    def step_fn(i: int) -> dict:
+        nonlocal step
         st, ac = sample_batch(P, rng.integers(0, n_envs, cfg.batch_size), cfg.seq_len, rng)
         st, ac = torch.from_numpy(st), torch.from_numpy(ac)
         logits, _ = model(st[:, :-1], ac)
         loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), st[:, 1:].reshape(-1))
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        check_finite(run, i, loss.item(), grad_norm)
         opt.step()
         sched.step()
         losses.append(loss.item())
-        if on_step:
-            on_step(n_envs, i + 1)
-        if log and (i + 1) % max(1, cfg.steps // 5) == 0:
-            log(f"  {run_name(n_envs, cfg.train_seed)} step {i + 1}/{cfg.steps} "
+        step = i + 1
+        if log and step % max(1, cfg.steps // 5) == 0:
+            log(f"  {run_name(n_envs, cfg.train_seed)} step {step}/{cfg.steps} "
                 f"loss {np.mean(losses[-20:]):.4f}")
+        return {"loss": losses[-1]}
+
+    run_loop(step_fn, save, run, step, cfg.steps, resumed=ckpt is not None,
+             ckpt_every=CKPT_EVERY,
+             on_step=None if on_step is None else (lambda k: on_step(n_envs, k)))
     return model, losses
 
 
 # ----------------------------------------------------------------------------- run dirs
 
 
-def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
-def save_run(run: Path, name: str, cfg: ModeConfig, n_envs: int, model: WorldModel,
+def save_run(run: Path, name: str, cfg: ModeConfig, n_envs: int, model: TokenModel,
              losses: list[float]) -> Path:
     run = Path(run)
     run.mkdir(parents=True, exist_ok=True)
     meta = {"name": name, "family": cfg.spec(n_envs).to_dict(),
             "model": dataclasses.asdict(model.config), "mode": dataclasses.asdict(cfg),
             "losses": losses}
-    _atomic(run / "model.pt", lambda p: torch.save(model.state_dict(), p))
-    _atomic(run / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
+    from l2world.train.loop import save_atomic
+    save_atomic(model.state_dict(), run / "model.pt")
+    atomic_write(run / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
     return run
 
 
-def load_run(run: Path) -> tuple[dict, FamilySpec, WorldModel]:
+def load_run(run: Path) -> tuple[dict, FamilySpec, TokenModel]:
     run = Path(run)
     if not (run / "config.json").is_file() or not (run / "model.pt").is_file():
         raise L2WorldError(f"{run}: not a mode run directory (needs config.json and model.pt)")
     meta = json.loads((run / "config.json").read_text())
     # runs written before the transition token existed used state-action tokens
-    model = WorldModel(WorldModelConfig(**{"token": "state-action", **meta["model"]}))
+    model = TokenModel(TokenModelConfig(**{"token": "state-action", **meta["model"]}))
     model.load_state_dict(torch.load(run / "model.pt", weights_only=True))
     return meta, FamilySpec.from_dict(meta["family"]), model.eval()
 
@@ -341,28 +383,36 @@ def _trained_with(run: Path, cfg: ModeConfig) -> bool:
     there was trained with another config (never overwritten)."""
     if not ((run / "config.json").is_file() and (run / "model.pt").is_file()):
         return False
-    # runs written before training seeds existed were trained with train_seed 0
-    old = {"train_seed": 0, **json.loads((run / "config.json").read_text())["mode"]}
-    new = json.loads(json.dumps(dataclasses.asdict(cfg)))
-    diff = sorted(k for k in set(old) | set(new)
-                  if k not in _EVAL_ONLY and old.get(k) != new.get(k))
+    diff = _changed_keys(json.loads((run / "config.json").read_text())["mode"],
+                         json.loads(json.dumps(dataclasses.asdict(cfg))))
     if diff:
         raise L2WorldError(f"{run}: trained with another config (differs in "
                            f"{', '.join(diff)}); choose another --out")
     return True
 
 
+def _changed_keys(old: dict, new: dict) -> list[str]:
+    """Keys of two ModeConfig dicts that change a model's weights and differ."""
+    old = {"train_seed": 0, **old}  # runs from before training seeds: train_seed 0
+    return sorted(k for k in set(old) | set(new)
+                  if k not in _EVAL_ONLY and old.get(k) != new.get(k))
+
+
 def _train_and_save(cfg: ModeConfig, n_envs: int, run: Path, on_step=None) -> Path:
+    """Train (or resume) into ``run``; a finished run dir holds config.json, model.pt and
+    metrics.jsonl (the training checkpoint is removed once model.pt is written)."""
     model, losses = train_model(cfg, n_envs, log=lambda m: print(m, flush=True),
-                                on_step=on_step)
-    return save_run(run, run_name(n_envs, cfg.train_seed), cfg, n_envs, model, losses)
+                                on_step=on_step, run=run)
+    save_run(run, run_name(n_envs, cfg.train_seed), cfg, n_envs, model, losses)
+    (Path(run) / "ckpt.pt").unlink()
+    return Path(run)
 
 
 def train_all(cfg: ModeConfig, runs_dir: Path, log=print, on_step=None) -> list[Path]:
     """Train a model per |E| of cfg and training seed k < cfg.seeds into
     runs_dir/<run_name(|E|, k)>, ``cfg.workers`` at a time (one process each). Models already
-    there with the same config are kept (a killed job resumes at model granularity; every
-    finished model is on disk). ``on_step``: see ``train_model`` (picklable: it goes to the
+    there with the same config are kept, and one killed while it trained resumes from its
+    checkpoint. ``on_step``: see ``train_model`` (picklable: it goes to the
     worker processes)."""
     plan = {run_name(E, k): (dataclasses.replace(cfg, train_seed=k), E)
             for E in cfg.env_counts for k in range(cfg.seeds)}
@@ -372,8 +422,8 @@ def train_all(cfg: ModeConfig, runs_dir: Path, log=print, on_step=None) -> list[
         log(f"{name}: already trained in {runs[name]}, kept")
     if todo:
         log(f"training {', '.join(todo)} ({min(cfg.workers, len(todo))} at a time)")
-    # SIGTERM stops the job like Ctrl-C (the CLI exits 130); a model being trained is lost,
-    # finished ones are on disk
+    # SIGTERM stops the job like Ctrl-C (the CLI exits 130); a model being trained
+    # checkpoints first (its loop's own handler) and resumes on the next run
     main = threading.current_thread() is threading.main_thread()   # signal needs main
     old = signal.signal(signal.SIGTERM, _terminate) if main else None
     try:
@@ -443,7 +493,7 @@ def prefix_counts(states, actions, S: int, A: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def tv_on_trajectories(model: WorldModel, spec: FamilySpec, train: np.ndarray, P0: np.ndarray,
+def tv_on_trajectories(model: TokenModel, spec: FamilySpec, train: np.ndarray, P0: np.ndarray,
                        states, actions) -> dict[str, np.ndarray]:
     """TV at every position [n, T] of the model and the ideal learners vs the true P0."""
     S, A = P0.shape[0], P0.shape[1]
@@ -464,7 +514,7 @@ def tv_on_trajectories(model: WorldModel, spec: FamilySpec, train: np.ndarray, P
     return out
 
 
-def evaluate_run(model: WorldModel, spec: FamilySpec, cfg: ModeConfig, results: Path,
+def evaluate_run(model: TokenModel, spec: FamilySpec, cfg: ModeConfig, results: Path,
                  name: str) -> dict:
     """Per-env binned curves {learner: {"seen"/"unseen": [n_env, n_bins]}} and a results file."""
     from l2world.eval.results import write_rows
@@ -575,5 +625,5 @@ def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
     summary["by_envs"] = mode_report.over_seeds(summary)
     summary["seconds"] = time.time() - t0
     mode_report.write(summary, all_curves, out)
-    _atomic(out / "mode.json", lambda p: p.write_text(json.dumps(summary, indent=1)))
+    atomic_write(out / "mode.json", lambda p: p.write_text(json.dumps(summary, indent=1)))
     return summary

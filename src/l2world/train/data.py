@@ -17,42 +17,15 @@ import sys
 import time
 import traceback
 from contextlib import contextmanager
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from l2world.data.format import ShardedDataset, require_finite
+from l2world.data.batches import gather
+from l2world.data.format import ShardedDataset
 from l2world.errors import L2WorldError
-
-if TYPE_CHECKING:
-    import torch
 
 ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                                "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS")}
-
-
-def gather(ds: ShardedDataset, idx: np.ndarray, start: np.ndarray | None, length: int,
-           keys) -> dict[str, np.ndarray]:
-    """Rows ``idx`` (global trajectory indices), steps [start, start + length), for ``keys``.
-
-    Per-step keys ([N, T, ...]) are cut to the window on the memory map, so only ``length``
-    steps of each row are read; per-trajectory keys ([N]) are kept. Floats read are checked
-    finite (a DatasetError names the file)."""
-    out = {k: [None] * len(idx) for k in keys}
-    shard_of = np.searchsorted(ds._starts, idx, side="right") - 1
-    for s in np.unique(shard_of):
-        sel = np.nonzero(shard_of == s)[0]
-        shard = ds.shards[s]
-        local = idx[sel] - shard.start
-        for k in keys:
-            arr = shard.arrays[k]
-            for j, row in zip(sel, local):
-                if start is None or arr.ndim < 2:
-                    out[k][j] = arr[row]
-                else:
-                    out[k][j] = arr[row, start[j]:start[j] + length]
-                require_finite(out[k][j], ds.path(shard, k))
-    return {k: np.stack(v) for k, v in out.items()}
 
 
 def batch_indices(n: int, batch_size: int, seed: int, step: int) -> np.ndarray:
@@ -240,15 +213,3 @@ def _worker(args, tasks, results) -> None:
             results.put((step, False, e))
         except Exception:
             results.put((step, False, traceback.format_exc()))
-
-
-def to_tensors(batch: dict[str, np.ndarray], device=None) -> dict[str, torch.Tensor]:
-    """numpy -> torch on ``device``; uint8 frames stay uint8 (the model converts on the device)."""
-    import torch
-    out = {}
-    for k, v in batch.items():
-        if v.dtype.kind in "US":  # strings (task ids) stay numpy
-            out[k] = v
-            continue
-        out[k] = torch.from_numpy(np.ascontiguousarray(v)).to(device, non_blocking=True)
-    return out

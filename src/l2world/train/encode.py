@@ -25,7 +25,7 @@ from l2world.data.spec import DataSpec, env_table_of, spec_of
 from l2world.data.verify import verify_dataset
 from l2world.data.writer import DatasetWriter
 from l2world.models.vae import VAE, VAEError, frames_to_input, load_vae, read_checkpoint
-from l2world.train.run import resolve_device
+from l2world.runs import resolve_device
 
 COPIED_FILES = ("tasks.json", "envs.json")  # whichever the source has
 

@@ -4,32 +4,30 @@ A run dir holds ``config.json`` (the resolved config, the dataset it trains on),
 (written atomically: temp file, fsync, rename), ``metrics.jsonl`` (train rows every
 ``log_every`` steps; held-out PSNR every ``eval_every``), ``recon.png`` (held-out originals over
 their reconstructions) and, when done, ``summary.json``. Re-running the same command resumes
-(model, optimizer, sampler and torch RNG); SIGINT/SIGTERM checkpoint and exit; a dir holding
-something else is refused.
+(model, optimizer, sampler and the global RNGs); SIGINT/SIGTERM checkpoint and exit; a dir holding
+something else is refused. The loop itself is the one every trainer shares (``train.loop``).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from l2world import __version__
 from l2world.config import diff, to_dict
 from l2world.data.format import DatasetError, ShardedDataset, read_json, write_json_atomic
 from l2world.data.spec import spec_of
 from l2world.models.vae import VAE, frames_to_input, n_params, psnr, vae_loss
-from l2world.train.run import (RunError, manifest_digest, resolve_device, restore_torch_rng,
-                               save_atomic, torch_rng_states)
+from l2world.atomic import atomic_write
+from l2world.runs import RunError, manifest_digest, resolve_device
+from l2world.train.loop import check_finite, restore_rng, rng_states, run_loop, save_atomic
 # lr_at reads only lr, lr_final and warmup_steps, which VAETrainConfig has too
-from l2world.train.run import StopFlag
-from l2world.train.trainer import lr_at, truncate_log
+from l2world.train.trainer import lr_at
 from l2world.train.vae_config import RUNTIME_KEYS, VAETrainConfig
 
 
@@ -152,9 +150,7 @@ def save_grid(path: Path, originals: np.ndarray, recons: torch.Tensor) -> None:
     scale = max(1, 128 // originals.shape[1])  # small frames are enlarged to be seen
     img = Image.fromarray(grid).resize((grid.shape[1] * scale, grid.shape[0] * scale),
                                        Image.NEAREST)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}.png")
-    img.save(tmp)
-    os.replace(tmp, path)
+    atomic_write(path, img.save)
 
 
 def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progress: bool = True,
@@ -188,72 +184,60 @@ def train_vae(cfg: VAETrainConfig, dataset: str | Path, out: str | Path, progres
         vae.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         rng.bit_generator.state = ckpt["rng"]
-        restore_torch_rng(ckpt, device)
+        restore_rng(ckpt, device)
         step = ckpt["step"]
-    truncate_log(mpath, step if ckpt_path.exists() else -1)
 
-    def checkpoint():
+    def save(path: Path):
         save_atomic({"model": vae.state_dict(), "optimizer": opt.state_dict(), "step": step,
                      "total_steps": total, "rng": rng.bit_generator.state,
-                     **torch_rng_states(device),
+                     **rng_states(device),
                      "vae_config": cfg.model_config().to_dict(), "train_config": to_dict(cfg)},
-                    ckpt_path)
+                    path)
 
-    def evaluate(row: dict):
+    def evaluate(row: dict) -> dict:
         score, recons = evaluate_recon(vae, src.eval_frames, cfg, device)
         row["eval_psnr"] = round(score, 4)
         k = cfg.grid_frames
         save_grid(out / "recon.png", src.eval_frames[:k], recons[:k])
+        return row
 
-    bar = tqdm(total=total, initial=step, desc=f"train-vae {out.name}", disable=not progress,
-               dynamic_ncols=True, unit="step")
     t_start, data_s, step_s = time.perf_counter(), 0.0, 0.0
-    with StopFlag() as stop, open(mpath, "a") as log, bar:
-        if step == 0:
-            row = {"step": 0}
+
+    def step_fn(i: int) -> dict:
+        nonlocal step, data_s, step_s
+        t0 = time.perf_counter()
+        x = _to_input(src.sample(rng, cfg.batch_size), device, cfg.channels_last)
+        t1 = time.perf_counter()
+        for g in opt.param_groups:
+            g["lr"] = lr_at(cfg, i, total)
+        with torch.autocast(device.type, torch.bfloat16, enabled=cfg.bf16):
+            loss, parts = vae_loss(vae, x, kl_weight_at(cfg, i))
+        check_finite(out, i, float(loss.detach()), error=VAERunError,
+                     hint="; lower lr or check the data")
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(vae.parameters(), cfg.grad_clip)
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        step = i + 1
+        data_s, step_s = data_s + t1 - t0, step_s + time.perf_counter() - t1
+        row = {}
+        if step % cfg.log_every == 0 or step == total:
+            row.update(loss=float(loss.detach()), mse=parts["mse"], kl=parts["kl"],
+                       kl_weight=kl_weight_at(cfg, i), lr=opt.param_groups[0]["lr"],
+                       grad_norm=float(grad_norm), data_s=round(data_s, 4),
+                       step_s=round(step_s, 4),
+                       frames_per_s=round(cfg.batch_size * cfg.log_every /
+                                          max(data_s + step_s, 1e-9), 1))
+            data_s = step_s = 0.0
+        if step % cfg.eval_every == 0 or step == total:
             evaluate(row)
-            log.write(json.dumps(row) + "\n")
-        while step < total and not stop.set:
-            t0 = time.perf_counter()
-            x = _to_input(src.sample(rng, cfg.batch_size), device, cfg.channels_last)
-            t1 = time.perf_counter()
-            for g in opt.param_groups:
-                g["lr"] = lr_at(cfg, step, total)
-            with torch.autocast(device.type, torch.bfloat16, enabled=cfg.bf16):
-                loss, parts = vae_loss(vae, x, kl_weight_at(cfg, step))
-            if not torch.isfinite(loss):
-                raise VAERunError(f"{out}: loss is {float(loss)} at step {step + 1}; the last "
-                                  f"checkpoint is kept (lower lr or check the data)")
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(vae.parameters(), cfg.grad_clip)
-            opt.step()
-            opt.zero_grad(set_to_none=True)
-            step += 1
-            data_s, step_s = data_s + t1 - t0, step_s + time.perf_counter() - t1
-            bar.update(1)
-            row = {}
-            if step % cfg.log_every == 0 or step == total:
-                row.update(loss=float(loss.detach()), mse=parts["mse"], kl=parts["kl"],
-                           kl_weight=kl_weight_at(cfg, step - 1), lr=opt.param_groups[0]["lr"],
-                           grad_norm=float(grad_norm), data_s=round(data_s, 4),
-                           step_s=round(step_s, 4),
-                           frames_per_s=round(cfg.batch_size * cfg.log_every /
-                                              max(data_s + step_s, 1e-9), 1))
-                data_s = step_s = 0.0
-                bar.set_postfix(mse=f"{parts['mse']:.4g}")
-            if step % cfg.eval_every == 0 or step == total:
-                evaluate(row)
-            if row:
-                log.write(json.dumps({"step": step, **row}) + "\n")
-                log.flush()
-            if step % cfg.ckpt_every == 0 or step == total:
-                checkpoint()
-            if stop_at is not None and step >= stop_at:
-                stop.set = True
-        if stop.set:
-            checkpoint()
-    if stop.set:
-        raise KeyboardInterrupt(f"stopped at step {step}; checkpoint saved, rerun to resume")
+        return row
+
+    step = run_loop(step_fn, save, out, step, total, resumed=ckpt_path.exists(),
+                    ckpt_every=cfg.ckpt_every, progress=progress,
+                    desc=f"train-vae {out.name}", postfix="mse",
+                    on_step=None if stop_at is None else lambda s: s >= stop_at,
+                    start_row=None if step else evaluate({"step": 0}))
     last = [json.loads(l) for l in mpath.read_text().splitlines() if l.strip()][-1]
     write_json_atomic(out / "summary.json", {
         "step": step, "total_steps": total, "eval_psnr": last.get("eval_psnr"),

@@ -22,8 +22,8 @@ from l2world.errors import L2WorldError
 from l2world.eval.metrics import metric_info, ranked
 from l2world.eval.stats import mean_ci, per_env_mean
 from l2world.models.base import WorldModel
-from l2world.train.data import gather, to_tensors
-from l2world.train.run import load_run
+from l2world.data.batches import gather, to_tensors
+from l2world.runs import load_run
 
 # the error of a replaced frame (predictive coding), in order of preference
 ERROR_METRICS = ("pixel_mse", "mse", "latent_mse")
