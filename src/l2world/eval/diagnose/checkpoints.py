@@ -140,9 +140,9 @@ def _arguments(p) -> None:
     p.add_argument("--steps", nargs="+", type=int, metavar="STEP",
                    help="checkpoint steps (default: every snapshot of keep_every + the final)")
     p.add_argument("--contexts", nargs="+", type=int, metavar="T",
-                   help=f"(default {shown(CheckpointsConfig, 'contexts')})")
+                   help=f"context lengths T (default {shown(CheckpointsConfig, 'contexts')})")
     p.add_argument("--horizons", nargs="+", type=int, metavar="K",
-                   help=f"(default {shown(CheckpointsConfig, 'horizons')})")
+                   help=f"horizons k (default {shown(CheckpointsConfig, 'horizons')})")
 
 
 def _run(a, command: str) -> list[Path]:

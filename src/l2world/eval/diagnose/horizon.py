@@ -89,11 +89,12 @@ def diagnose_horizon(run, dataset, out, cfg: HorizonConfig = HorizonConfig(), ch
 
 def _arguments(p) -> None:
     p.add_argument("--windows", nargs="+", type=int, metavar="W",
-                   help=f"(default {shown(HorizonConfig, 'windows')})")
+                   help="restart windows w: steps of context kept (default "
+                   f"{shown(HorizonConfig, 'windows')})")
     p.add_argument("--restart-from", type=int, metavar="T",
                    help="first scored position (default: the largest w that fits)")
     p.add_argument("--restart-stride", type=int, metavar="N",
-                   help=f"(default {shown(HorizonConfig, 'stride')})")
+                   help=f"every N-th position (default {shown(HorizonConfig, 'stride')})")
 
 
 def _config(a) -> HorizonConfig:

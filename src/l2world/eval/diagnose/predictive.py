@@ -150,7 +150,7 @@ def diagnose_predictive(run, dataset, out, cfg: PredictiveConfig = PredictiveCon
 
 def _arguments(p) -> None:
     p.add_argument("--contexts", nargs="+", type=int, metavar="T",
-                   help=f"(default {shown(PredictiveConfig, 'contexts')})")
+                   help=f"replaced positions T (default {shown(PredictiveConfig, 'contexts')})")
     p.add_argument("--k-max", type=int, help="offsets k = 1..K after o_T (default "
                    f"{shown(PredictiveConfig, 'k_max')})")
     p.add_argument("--sequences", type=int,

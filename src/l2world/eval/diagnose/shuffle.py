@@ -156,7 +156,7 @@ def _arguments(p) -> None:
                    help="fraction of the context's observations moved (default "
                    f"{shown(ShuffleConfig, 'fractions')})")
     p.add_argument("--contexts", nargs="+", type=int, metavar="T",
-                   help=f"(default {shown(ShuffleConfig, 'contexts')})")
+                   help=f"context lengths T (default {shown(ShuffleConfig, 'contexts')})")
     p.add_argument("--max-trajectories", type=int, help="0: all (default "
                    f"{shown(ShuffleConfig, 'max_trajectories')})")
     p.add_argument("--positions", type=int, metavar="P",
