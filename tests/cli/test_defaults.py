@@ -63,7 +63,7 @@ def test_evaluate_passes_only_the_flags_given_and_its_defaults_are_evalconfigs(m
     assert main(["evaluate", "--run", "r", "--dataset", "d", "--out", "o", "--seed", "3",
                  "--restart-from", "50", "--max-bytes", "1M"]) == 0
     assert calls == [{"progress": True, "seed": 3, "restart_t_min": 50, "max_bytes": 2 ** 20}]
-    # until evaluate takes an EvalConfig, its signature repeats the dataclass's defaults
+    # evaluate's keywords take their defaults from EvalConfig
     cfg = {f.name: f.default for f in dataclasses.fields(ev.EvalConfig)}
     for key in set(FLAGS.values()) & set(cfg):
         assert params[key].default == cfg[key], key

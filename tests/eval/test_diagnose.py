@@ -319,7 +319,7 @@ def test_checkpoints_are_the_snapshots_and_the_final_save(setup, tmp_path):
     assert r["rows"][0]["ranges"][">=101"][0] == pytest.approx(per_env.mean())
     assert r["rows"][0]["ranges"] != r["rows"][2]["ranges"]
     with pytest.raises(DiagnoseError, match="no checkpoint at step 5; saved: 2, 4, 6"):
-        diagnose_checkpoints(setup["run"], [setup["seen"]], tmp_path, CheckpointsConfig((5,)))
+        diagnose_checkpoints(setup["run"], [setup["seen"]], tmp_path, CheckpointsConfig(steps=(5,)))
 
 
 # ------------------------------------------------------------------------------------- bme

@@ -45,7 +45,7 @@ class EvalError(L2WorldError, ValueError):
     """An evaluation setting out of range."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class EvalConfig:
     contexts: tuple[int, ...] = (1, 10, 100, 1000, 10000)  # T of the forked rollouts (those < L)
     horizons: tuple[int, ...] = (1, 2, 4, 8)  # k of the forked rollouts (those with T + k <= L)
@@ -107,13 +107,19 @@ def results_path(out: Path, run: str, dataset: str, step: int, seed: int) -> Pat
     return Path(out) / f"{run}__{dataset}__step{step:07d}__seed{seed}.parquet"
 
 
-def evaluate(run: str | Path, dataset: str | Path, out: str | Path, batch_size: int = 512,
-             checkpoint: str | Path | None = None, bme_transitions: int = 256,
-             device: str = "cpu", progress: bool = True, restarts=(), restart_t_min: int = 101,
-             restart_stride: int = 10, threads: int = 0, contexts=EvalConfig.contexts,
-             horizons=EvalConfig.horizons, seed: int = 0, max_bytes: int = 0) -> Path:
-    cfg = EvalConfig(contexts, horizons, restarts, restart_t_min, restart_stride, batch_size,
-                     max_bytes, seed, bme_transitions)
+_C = EvalConfig  # the settings' defaults are the dataclass's
+
+
+def evaluate(run: str | Path, dataset: str | Path, out: str | Path,
+             batch_size: int = _C.batch_size, checkpoint: str | Path | None = None,
+             bme_transitions: int = _C.bme_transitions, device: str = "cpu",
+             progress: bool = True, restarts=_C.restarts, restart_t_min: int = _C.restart_t_min,
+             restart_stride: int = _C.restart_stride, threads: int = 0, contexts=_C.contexts,
+             horizons=_C.horizons, seed: int = _C.seed, max_bytes: int = _C.max_bytes) -> Path:
+    cfg = EvalConfig(contexts=contexts, horizons=horizons, restarts=restarts,
+                     restart_t_min=restart_t_min, restart_stride=restart_stride,
+                     batch_size=batch_size, max_bytes=max_bytes, seed=seed,
+                     bme_transitions=bme_transitions)
     run, out = Path(run), Path(out)
     if threads > 0:
         torch.set_num_threads(threads)

@@ -38,7 +38,7 @@ class StripsError(L2WorldError):
     """Strips asked of a model or dataset that has no frames to show, or an impossible T, k."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class StripsConfig:
     t: tuple[int, ...] = (1, 100, 1000)  # context lengths T (those with T + k steps in the data)
     k: int = 8  # horizons 1..k of the autoregressive rollout

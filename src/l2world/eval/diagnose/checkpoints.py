@@ -40,7 +40,7 @@ def _range_name(a: int, b: int) -> str:
     return str(a) if a == b else (f">={a}" if b >= 10**9 else f"{a}-{b}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CheckpointsConfig:
     steps: tuple[int, ...] = ()  # checkpoint steps to evaluate; () = every snapshot + final
     contexts: tuple[int, ...] = (1, 10, 100, 1000, 10000)
