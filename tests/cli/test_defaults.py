@@ -24,9 +24,6 @@ NON_NONE = {
     ("theory mode", "preset"): "a preset name, not a field: the stack starts from it",
     ("train-vae", "preset"): "a preset name, not a field: the stack starts from it",
     ("transfer", "preset"): "a preset name, not a field: the stack starts from it",
-    # train/encode.py's encode_from_args reads these from the namespace (not yet ported)
-    ("encode", "batch_size"): _PARSER_ONLY, ("encode", "device"): _PARSER_ONLY,
-    ("encode", "threads"): _PARSER_ONLY,
     ("show maze", "seed"): "show_maze's seed has no default: the parser's is the only one",
 }
 

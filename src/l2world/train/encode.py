@@ -136,5 +136,7 @@ def encode_dataset(vae_path: str | Path, dataset: str | Path, out: str | Path,
 
 
 def encode_from_args(a) -> Path:
-    return encode_dataset(a.vae, a.dataset, a.out, a.batch_size, a.device,
-                          progress=not a.no_progress, threads=a.threads)
+    """``l2world encode``: the flags given; the others take ``encode_dataset``'s defaults."""
+    from l2world.cli_help import given
+    return encode_dataset(a.vae, a.dataset, a.out, progress=not a.no_progress,
+                          **given(a, {k: k for k in ("batch_size", "device", "threads")}))

@@ -16,9 +16,12 @@ def _encode(a: argparse.Namespace) -> None:
     print(f"latent store ready: {encode_from_args(a)}")
 
 
+_ENCODE = "l2world.train.encode:encode_dataset."
+
+
 def add_parser(subparsers) -> None:
     """Add ``train-vae`` and ``encode`` to the l2world subparsers."""
-    from l2world.cli_help import LazyHelp
+    from l2world.cli_help import LazyHelp, default_help
 
     def presets():
         from l2world.train.vae_config import PRESETS
@@ -40,9 +43,12 @@ def add_parser(subparsers) -> None:
     e.add_argument("--dataset", required=True, metavar="DIR", help="the frame set to encode")
     e.add_argument("--out", required=True, metavar="DIR",
                    help="latent store (resumes if it exists)")
-    e.add_argument("--batch-size", type=int, default=256, help="frames per encoder call")
-    e.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
-    e.add_argument("--threads", type=int, default=0,
-                   help="torch threads (0: torch's default; 1 is faster on a busy machine)")
+    e.add_argument("--batch-size", type=int, help=default_help(
+        "frames per encoder call (default {})", _ENCODE + "batch_size"))
+    e.add_argument("--device", help=default_help("cpu, cuda, cuda:N or auto (default {})",
+                                                 _ENCODE + "device"))
+    e.add_argument("--threads", type=int, help=default_help(
+        "torch threads (0: torch's default; 1 is faster on a busy machine; default {})",
+        _ENCODE + "threads"))
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
     e.set_defaults(func=_encode)
