@@ -51,6 +51,7 @@ import dataclasses
 import json
 import os
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -442,6 +443,16 @@ def _terminate(signum, frame):
     raise KeyboardInterrupt("terminated")
 
 
+def _worker(*args) -> None:
+    """A training process: stopped by a signal (the parent's terminate(), Ctrl-C on the
+    terminal), it has checkpointed; it exits with 130 and no traceback."""
+    from l2world.train.loop import Stopped
+    try:
+        _train_and_save(*args)
+    except Stopped:
+        sys.exit(130)
+
+
 def _train_in_processes(plan: dict, todo: list[str], runs: dict, on_step=None) -> None:
     """One spawned process per model (plan: name -> (config, |E|)), ``workers`` at a time. On
     an interrupt, SIGTERM or a failed model the others are terminated: what is on disk is
@@ -454,7 +465,7 @@ def _train_in_processes(plan: dict, todo: list[str], runs: dict, on_step=None) -
         while pending or running:
             while pending and len(running) < workers:
                 name = pending.pop(0)
-                proc = ctx.Process(target=_train_and_save,
+                proc = ctx.Process(target=_worker,
                                    args=(*plan[name], runs[name], on_step), name=name)
                 proc.start()
                 running.append((name, proc))
