@@ -13,12 +13,12 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
-from test_contract import RECIPES, WINDOWS  # noqa: E402
+from test_contract import WINDOWS, recipes_of  # noqa: E402
 
 from helpers import tiny_config  # noqa: E402
 from l2world.data.format import ShardedDataset  # noqa: E402
 from l2world.data.spec import spec_of  # noqa: E402
-from l2world.models.base import model_names  # noqa: E402
+from l2world.models.base import get_model, model_names  # noqa: E402
 from l2world.runs import build_model, load_run  # noqa: E402
 from l2world.train.trainer import train  # noqa: E402
 
@@ -39,13 +39,13 @@ def datasets(tmp_path_factory):
 
 
 def _config(name, data, recipe, **kw):
-    window = WINDOWS[recipe] if len(RECIPES[name]) > 1 else {}
+    window = WINDOWS[recipe] if len(recipes_of(get_model(name))) > 1 else {}
     return tiny_config(name, data["presets"], device="cuda", threads=1, **window, **kw)
 
 
 @pytest.mark.parametrize("name", model_names())
 def test_bf16_step_changes_parameters_with_a_finite_loss(name, datasets, tmp_path):
-    recipe = RECIPES[name][0]
+    recipe = recipes_of(get_model(name))[0]
     data = datasets(recipe)
     cfg = _config(name, data, recipe, autocast="bf16", max_steps=2, log_every=1)
     torch.manual_seed(cfg.optim.seed)  # the trainer's initialisation, rebuilt here
@@ -64,7 +64,7 @@ def test_bf16_step_changes_parameters_with_a_finite_loss(name, datasets, tmp_pat
 
 @pytest.mark.parametrize("name", model_names())
 def test_interrupted_cuda_run_resumes_bit_identical(name, datasets, tmp_path):
-    recipe = RECIPES[name][0]
+    recipe = recipes_of(get_model(name))[0]
     data = datasets(recipe)
     cfg = _config(name, data, recipe, max_steps=6, ckpt_every=3, log_every=1)
     full = train(cfg, data["train"], tmp_path / "full", progress=False)
