@@ -8,6 +8,7 @@ import re
 import shlex
 import shutil
 import subprocess
+import dataclasses
 from dataclasses import asdict
 from pathlib import Path
 
@@ -20,6 +21,8 @@ import torch
 
 import l2world.eval.evaluate
 from l2world.cli import parser
+from l2world.cli_help import given
+from l2world.commands.evaluate import FLAGS as EVAL_FLAGS
 from l2world.commands.train import train_config as _train_config
 from l2world.data.format import read_json
 from l2world.eval.evaluate import EvalConfig
@@ -113,9 +116,9 @@ def test_the_commands_rebuild_the_runs_and_evaluations_configs(image_runs):
         cmd, api = evaluate_command(info, run, image_runs["results"])
         a = parser().parse_args(shlex.split(cmd)[1:])
         assert (Path(a.run), Path(a.out)) == (run, image_runs["results"])
-        cfg = EvalConfig(contexts=a.contexts, horizons=a.horizons, restarts=a.restart,
-                         restart_t_min=a.restart_from, restart_stride=a.restart_stride,
-                         batch_size=a.batch_size, seed=a.seed, **api)
+        fields = {f.name for f in dataclasses.fields(EvalConfig)}  # as the CLI passes them on
+        cfg = EvalConfig(**{k: v for k, v in given(a, EVAL_FLAGS).items() if k in fields},
+                         **api)
         assert json.loads(json.dumps(asdict(cfg))) == info["config"]
         assert api == {}  # every changed setting has its flag
 
