@@ -15,7 +15,7 @@ import time
 import torch
 
 import l2world.models.ops.gsa as gsa_ops
-from l2world.data.maze_topdown import _spec
+from l2world.data.maze_topdown import topdown_spec
 from l2world.models.ops.gsa.chunk import gsa_chunk_path
 from l2world.train.config import build_run_config
 from l2world.runs import build_model
@@ -24,7 +24,7 @@ from l2world.train.trainer import accumulate
 REPEATS = int(sys.argv[1]) if len(sys.argv) > 1 else 5
 torch.set_num_threads(1)
 cfg = build_run_config("l2world-raw", ["maze-raw-cpu"])
-spec = _spec("topdown-raw", 15)
+spec = topdown_spec("topdown-raw", 15, window=5)  # the demo's 5 x 5 window: 75 values
 B, T, segment = cfg.optim.batch_size, 1000, cfg.data.segment_len or 1000
 gen = torch.Generator().manual_seed(0)
 batch = {"obs": torch.rand(B, T, spec.obs_shape[0], generator=gen),
