@@ -18,12 +18,17 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/l2world demo $(DEMO_ARGS)
 
+# pytest-xdist: TEST_JOBS test processes (one per core here; each torch at one thread,
+# tests/conftest.py), tests handed out as workers free up; TEST_JOBS=0 runs them in this process.
+TEST_JOBS ?= 2
+XDIST = $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist worksteal)
+
 test: $(STAMP)
-	$(PY) -m pytest -q $(TEST_ARGS)
+	$(PY) -m pytest -q $(XDIST) $(TEST_ARGS)
 
 # The inner loop: everything but the tests marked slow (long end-to-end runs); CI runs `test`.
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow" $(TEST_ARGS)
+	$(PY) -m pytest -q -m "not slow" $(XDIST) $(TEST_ARGS)
 
 clean-venv:
 	rm -rf $(VENV)
