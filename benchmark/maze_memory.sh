@@ -3,18 +3,25 @@
 # rung (256 unseen-able 15x15 mazes, a 5x5 top-down window as raw cells, 1000-step
 # trajectories) and one model per rung of the ladder, each trained with the demo's preset and
 # budget and evaluated on unseen mazes with the horizon control (restart 1, 10, 100 steps back).
-# Usage: OUT=/work/exp bash benchmark/maze_memory.sh [RUNG ...] (default: every rung below).
+# Usage: OUT=/work/exp bash benchmark/maze_memory.sh [RUNG ...] (default: every rung below but
+# recall-short, the long-vs-short pair's short side, which also generates the short set).
+# STEPS sets every rung's budget (the demo's 400 by default; a GPU takes 10-50x more).
 # CORE=1 pins everything to that core (this 2-core machine: one run per core).
 set -euo pipefail
 OUT=${OUT:-/work/exp}
 L2=${L2:-l2world}
 STEPS=${STEPS:-400}
+KEEP=${KEEP:-$(( STEPS > 1600 ? STEPS / 16 : 100 ))}  # snapshot every KEEP steps (for the tracker)
 PIN=${CORE:+taskset -c $CORE}
 export OMP_NUM_THREADS=1
 SET=custom-e256-n15-l1000-f256000
 cd "$OUT"
 [ -f data/many/manifest.json ] || $PIN $L2 generate maze --envs 256 --traj-len 1000 \
     --frames 256000 --maze-size 15 --view topdown-raw --window 5 --out data/many --workers 1
+needs_short=false; for r in "$@"; do [ "$r" = recall-short ] && needs_short=true; done
+$needs_short && { [ -f data/short/manifest.json ] || $PIN $L2 generate maze --envs 256 \
+    --traj-len 100 --frames 256000 --maze-size 15 --view topdown-raw --window 5 --out data/short \
+    --workers 1; }
 [ -f data/unseen/manifest.json ] || $PIN $L2 generate maze --eval-unseen-of $SET \
     --view topdown-raw --window 5 --out data/unseen --workers 1
 
@@ -27,13 +34,15 @@ declare -A RUNGS=(
   [lookup]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000 rope=false lookup_init=true"  # + lookup init
   [transformer]="short_conv=4"                                   # --model transformer
   [recall]="recall_head=true"                                    # today's GSA + the recall head
+  [recall-short]="recall_head=true batch_size=160"  # the same on the short set (100-step trajectories)
 )
 order=(${@:-recall hybrid lookup nope transformer conv gates base})
 for rung in "${order[@]}"; do
   model=l2world-raw; [ "$rung" = transformer ] && model=transformer
+  data=data/many; [ "$rung" = recall-short ] && data=data/short
   run=runs/ladder-$rung-s$STEPS
-  $PIN $L2 train --dataset data/many --model $model --preset maze-raw-cpu --out $run \
-    --no-progress --set max_steps=$STEPS ckpt_every=100 keep_every=100 threads=1 ${RUNGS[$rung]}
+  $PIN $L2 train --dataset $data --model $model --preset maze-raw-cpu --out $run \
+    --no-progress --set max_steps=$STEPS ckpt_every=$KEEP keep_every=$KEEP threads=1 ${RUNGS[$rung]}
   $PIN $L2 evaluate --run $run --dataset data/unseen --out results --restart 1 10 100 \
     --threads 1 --batch-size 16 --no-progress
 done
