@@ -9,8 +9,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from l2world.models.base import ModelError, WorldModel, register
-from l2world.models.baseline_io import BaselineIO
+from l2world.models.base import ModelError, register
+from l2world.models.codec import CodecWorldModel
 
 
 @dataclass(frozen=True)
@@ -23,9 +23,9 @@ class ToyConfig:
 
 
 @register("toy")
-class ToyWorldModel(BaselineIO, WorldModel):
+class ToyWorldModel(CodecWorldModel):
     """o_hat_{t+1} = o_t + head(h_t), h_t = GRU(h_{t-1}, [o_t, onehot(a_t), reset_t]), on raw
-    vectors or VAE latents (BaselineIO: inputs, metrics and feedback as L2World's)."""
+    vectors or VAE latents (CodecWorldModel: inputs, metrics and feedback as L2World's)."""
 
     Config = ToyConfig
     # sizes at each preset it supports (train/config.py adds the data and optimizer keys)
@@ -34,7 +34,7 @@ class ToyWorldModel(BaselineIO, WorldModel):
 
     def __init__(self, cfg: ToyConfig, spec, chunk_size: int = 16):
         super().__init__(cfg, spec)
-        O = self._init_obs(spec)  # the size of o_t in model units
+        O = self.codec.size  # the size of o_t in model units
         self.gru = nn.GRU(O + spec.n_actions + 1, cfg.hidden, batch_first=True)
         self.head = nn.Linear(cfg.hidden, O)
 
@@ -48,7 +48,7 @@ class ToyWorldModel(BaselineIO, WorldModel):
 
     def loss(self, batch: dict, state):
         """batch [B, L+1, ...] -> (MSE of o_{t+1} over the B x L positions, logs, h)."""
-        o = self.observation(batch)
+        o = self.codec.observation(batch)
         pred, h = self._predict(o[:, :-1], {k: v[:, :-1] for k, v in batch.items()}, state)
         keep = ~self.flag(batch, self.spec.terminated_key)[:, :-1]  # no target after an end
         per = ((pred - o[:, 1:]) ** 2).mean(-1) * keep
@@ -57,9 +57,6 @@ class ToyWorldModel(BaselineIO, WorldModel):
     @torch.no_grad()
     def step(self, x: dict, state=None):
         """x_t {key: [B, ...]} -> (o_hat_{t+1} [B, O], h)."""
-        pred, h = self._predict(self.observation(x)[:, None],
+        pred, h = self._predict(self.codec.observation(x)[:, None],
                                 {k: v[:, None] for k, v in x.items()}, state)
         return pred[:, 0], h
-
-    def as_input(self, pred, x_true: dict) -> dict:
-        return self.feedback(pred, x_true)

@@ -139,7 +139,7 @@ def test_strips_of_a_top_down_raw_set_draw_the_window_cells(tmp_path):
     with torch.no_grad():
         for t in range(10):
             pred, state = model.step({key: v[:, t] for key, v in x.items()}, state)
-    o_hat = (pred * model.obs_scale + model.obs_mean).clamp(0, 1)
+    o_hat = (pred * model.codec.obs_scale + model.codec.obs_mean).clamp(0, 1)
     mse = ((o_hat - x["obs"][:, 10]) ** 2).mean()
     assert abs(c["psnr"]["run"][1][0] - float(10 * torch.log10(1 / mse))) < 1e-3
     frames, _ = rollouts(model, x, [10], 3, Pictures(model.spec, ShardedDataset(ev).manifest))

@@ -1,7 +1,7 @@
 """The DreamerV3 world model with the policy removed (``--model dreamer``; paper Sec. 4.2 and
 appendix B.3: "we remove the policy components and train only the world-model module").
 
-An RSSM (``models/rssm.py``) over the same observations as L2World (``models/baseline_io.py``):
+An RSSM (``models/rssm.py``) over the same observations as L2World (``models/codec.py``):
 
     x_t = [symlog(z_t), reset_t] (raw)  or  s_t (VAE latent)
     e_t = enc(x_t)                                       MLP
@@ -40,8 +40,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from l2world.data.spec import DataSpec
-from l2world.models.base import ModelError, WorldModel, register
-from l2world.models.baseline_io import BaselineIO
+from l2world.models.base import ModelError, register
+from l2world.models.codec import CodecWorldModel
 from l2world.models.rssm import (BlockGRU, kl_balance, mlp, mode, sample_st, symexp, symlog,
                                  unimix_logits)
 
@@ -83,7 +83,7 @@ _MAZE_CPU = dict(deter=256, hidden=128, stoch=16, classes=16, blocks=4, mlp_laye
 
 
 @register("dreamer")
-class DreamerWorldModel(BaselineIO, WorldModel):
+class DreamerWorldModel(CodecWorldModel):
     """RSSM world model (no actor, critic or reward head) on raw vectors or VAE latents."""
 
     Config = DreamerConfig
@@ -95,9 +95,9 @@ class DreamerWorldModel(BaselineIO, WorldModel):
 
     def __init__(self, cfg: DreamerConfig, spec: DataSpec, chunk_size: int = 16):
         super().__init__(cfg, spec)
-        O = self._init_obs(spec)
+        O = self.codec.size
         D, E, S, C = cfg.deter, cfg.hidden, cfg.stoch, cfg.classes
-        self.enc = mlp(O + (0 if self.latent else 1), E, cfg.mlp_layers, E)
+        self.enc = mlp(O + (0 if self.codec.latent else 1), E, cfg.mlp_layers, E)
         self.gru = BlockGRU(D, S * C, spec.n_actions, E, cfg.blocks)
         self.prior_net = mlp(D, E, 2, S * C)  # DreamerV3: imglayers 2
         self.post_net = mlp(D + E, E, 1, S * C)  # obslayers 1
@@ -115,8 +115,8 @@ class DreamerWorldModel(BaselineIO, WorldModel):
 
     def _inputs(self, x: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """x {key: [B, (T,) ...]} -> (encoder input [B, (T,) O(+1)], reconstruction target)."""
-        z = self.observation(x)
-        if self.latent:
+        z = self.codec.observation(x)
+        if self.codec.latent:
             return z, z
         target = symlog(z)
         return torch.cat([target, self.flag(x, self.spec.reset_key)[..., None].float()], -1), target
@@ -171,7 +171,7 @@ class DreamerWorldModel(BaselineIO, WorldModel):
         h = self.gru(h, z.flatten(-2), self._action(x[self.spec.action_key]))
         z_hat = mode(self._logits(self.prior_net, h))
         y = self._decode(h, z_hat)
-        return (y if self.latent else symexp(y)), (h, z_hat)
+        return (y if self.codec.latent else symexp(y)), (h, z_hat)
 
     def memory_features(self, state) -> dict[int, torch.Tensor]:
         """{1: the GRU's deterministic state h [B, D]}: the RSSM's only memory of the past
@@ -181,5 +181,5 @@ class DreamerWorldModel(BaselineIO, WorldModel):
     def as_input(self, pred, x_true: dict) -> dict:
         """The true action of t+1 and the decoded prediction (for a model that reads it); the
         "prior" mark makes ``step`` continue from the prior's latent, not from re-encoding."""
-        x = self.feedback(pred, x_true)
+        x = self.codec.feedback(pred, x_true)
         return {**x, "prior": torch.ones_like(x[self.spec.action_key], dtype=torch.bool)}

@@ -22,7 +22,8 @@ learned vector; targets are unchanged and masked positions weigh ``mask_loss_wei
 loss. Training only: ``step`` (evaluation) never masks.
 
 Evaluation runs on a frame set with the VAE's resolution: the model encodes o_t with its frozen
-encoder (the VAE's weights are part of the model's checkpoint) and decodes s_hat_{t+1}.
+encoder (the VAE's weights are part of the model's checkpoint) and decodes s_hat_{t+1}; frames,
+metrics and feedback are ``models/codec.py``'s ``LatentCodec``, shared with the baselines.
 """
 
 from __future__ import annotations
@@ -34,10 +35,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from l2world.data.spec import DataSpec
-from l2world.models.base import ModelError, WorldModel, register
+from l2world.models.base import ModelError, register
+from l2world.models.codec import CodecWorldModel
 from l2world.models.sequence import SequenceConfig, SequenceModel, lever_options
-from l2world.models.ssim import ssim
-from l2world.models.vae import VAE, VAEConfig, frames_to_input, psnr, read_checkpoint
 from l2world.models.world_model import L2WORLD_SIZES, LatentDecoder, gsa_memory_features
 
 MIN_SIGMA = 1e-3  # floor of the predicted std: keeps log(sigma_hat) and the KL finite
@@ -117,17 +117,14 @@ def span_mask(B: int, T: int, rate: torch.Tensor, span_min: int, span_max: int,
 
 
 @register("l2world-image")
-class ImageWorldModel(WorldModel):
+class ImageWorldModel(CodecWorldModel):
     """GSA world model over VAE latents; evaluates on frames through its frozen VAE."""
 
     Config = ImageModelConfig
     presets, default_preset = L2WORLD_SIZES, "maze-paper"
 
     def __init__(self, cfg: ImageModelConfig, spec: DataSpec, chunk_size: int = 16):
-        super().__init__(cfg, spec)
-        vae_info = spec.extra["vae"]
-        self.vae = VAE(VAEConfig(**vae_info["config"]))
-        self.vae.requires_grad_(False)
+        super().__init__(cfg, spec)  # self.codec: a LatentCodec, self.vae its frozen VAE
         Z, d = spec.obs_shape[0], cfg.d_model
         self.obs_enc = nn.Sequential(nn.Linear(Z, d), nn.GELU(), nn.Linear(d, d))  # f_S
         self.act_enc = nn.Embedding(spec.n_actions, d)  # f_A
@@ -148,39 +145,10 @@ class ImageWorldModel(WorldModel):
         elif spec.obs_kind not in ("image", "latent"):
             raise ModelError(f"l2world-image evaluates on frames or latents, not {spec.obs_kind}")
 
-    def prepare(self) -> None:
-        """Load the frozen VAE that made the latent store, checking it is the same file."""
-        info = self.spec.extra["vae"]
-        path, ckpt, digest = read_checkpoint(info["path"])
-        if digest != info["sha256"]:
-            raise ModelError(f"{path}: sha256 {digest[:12]} differs from the {info['sha256'][:12]} "
-                             "that encoded the latent store (the VAE changed since `encode`)")
-        self.vae.load_state_dict(ckpt["model"])
-
-    def train(self, mode: bool = True):
-        super().train(mode)
-        self.vae.eval()  # frozen: never in training mode
-        return self
-
     @property
     def train_keys(self) -> tuple[str, ...]:
         return (self.spec.obs_key, self.spec.extra.get("std_key", "latent_std"),
                 self.spec.action_key)
-
-    def eval_keys(self, spec: DataSpec) -> tuple[str, ...]:
-        self.check_spec(spec, "eval")
-        if spec.obs_kind == "image":
-            res = self.vae.cfg.resolution
-            if tuple(spec.obs_shape) != (res, res, 3):
-                raise ModelError(f"evaluation frames {list(spec.obs_shape)} do not fit the "
-                                 f"model's VAE ({res}x{res})")
-        elif tuple(spec.obs_shape) != tuple(self.spec.obs_shape):
-            raise ModelError(f"evaluation latents {list(spec.obs_shape)} do not fit the model "
-                             f"({list(self.spec.obs_shape)})")
-        if spec.n_actions > self.spec.n_actions:
-            raise ModelError(f"evaluation data has {spec.n_actions} actions, the model "
-                             f"{self.spec.n_actions}")
-        return (spec.obs_key, spec.action_key)
 
     def _predict(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, raw = self.head(self.latent_dec(h)).chunk(2, dim=-1)
@@ -224,51 +192,13 @@ class ImageWorldModel(WorldModel):
         # mean over B x L positions (not over the weights) keeps segments and ranks additive
         return (per * weight).sum() / per.numel(), logs, state
 
-    def _latent(self, x: dict) -> torch.Tensor:
-        if self.spec.obs_key in x and x[self.spec.obs_key].dtype != torch.uint8:
-            return x[self.spec.obs_key].float()
-        frames = x["frames"]
-        return self.vae.encode(frames_to_input(frames))[0]
-
-    @torch.no_grad()
-    def prepare_inputs(self, x: dict, chunk: int = 512) -> dict:
-        """Encode every frame of x["frames"] [B, T, H, W, 3] once, in batches of ``chunk``."""
-        if "frames" not in x or self.spec.obs_key in x:
-            return x
-        frames = x["frames"]
-        flat = frames.flatten(0, 1)
-        z = torch.cat([self.vae.encode(frames_to_input(flat[i:i + chunk]))[0]
-                       for i in range(0, len(flat), chunk)])
-        return {**x, self.spec.obs_key: z.view(*frames.shape[:2], -1)}
-
     @torch.no_grad()
     def step(self, x: dict, state=None):
         """x_t {frames uint8 [B, H, W, 3] (or latent_mean [B, Z]), action [B]} ->
         (s_hat of s_{t+1} [B, Z], state). Constant memory in t."""
-        e = self.obs_enc(self._latent(x)) + self.act_enc(x["action"].long())
+        e = self.obs_enc(self.codec.observation(x)) + self.act_enc(x["action"].long())
         h, state = self.seq.step(e, state)
         return self._predict(h)[0], state
 
-    def as_input(self, pred, x_true: dict) -> dict:
-        """Predicted latent s_hat [B, Z] -> the next step's input, with the true action."""
-        return {self.spec.obs_key: pred, "action": x_true["action"]}
-
     def memory_features(self, state) -> dict[int, torch.Tensor]:
         return gsa_memory_features(state, self.seq.config.pattern)
-
-    @torch.no_grad()
-    def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
-        """Per trajectory [B]: latent MSE; with frames also PSNR (peak 1, per frame) and pixel
-        MSE of g_I(s_hat), plus two references: copying o_t, and the VAE's own reconstruction
-        of o_{t+1} (the ceiling of any latent model)."""
-        target = self._latent(x_next)
-        out = {"latent_mse": ((pred - target) ** 2).mean(-1)}
-        if "frames" in x_next:
-            truth = frames_to_input(x_next["frames"])
-            img = self.vae.decode(pred)
-            out["psnr"] = psnr(img, truth)
-            out["pixel_mse"] = ((img - truth) ** 2).flatten(1).mean(1)
-            out["ssim"] = ssim(img, truth)
-            out["psnr_copy_last"] = psnr(frames_to_input(x["frames"]), truth)
-            out["psnr_vae"] = psnr(self.vae.decode(target), truth)
-        return out

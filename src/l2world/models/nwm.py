@@ -41,8 +41,8 @@ import torch
 import torch.nn as nn
 
 from l2world.data.spec import DataSpec
-from l2world.models.base import ModelError, WorldModel, register
-from l2world.models.baseline_io import BaselineIO
+from l2world.models.base import ModelError, register
+from l2world.models.codec import CodecWorldModel
 from l2world.models.cdit import CDiT, Diffusion
 
 
@@ -115,7 +115,7 @@ _MAZE_CPU = dict(dit_width=96, dit_depth=2, dit_heads=4, dit_tokens=8, sample_st
 
 
 @register("nwm")
-class NWMWorldModel(BaselineIO, WorldModel):
+class NWMWorldModel(CodecWorldModel):
     """Conditional diffusion over the next observation given a window of F frames."""
 
     Config = NWMConfig
@@ -128,7 +128,7 @@ class NWMWorldModel(BaselineIO, WorldModel):
 
     def __init__(self, cfg: NWMConfig, spec: DataSpec, chunk_size: int = 16):
         super().__init__(cfg, spec)
-        O = self._init_obs(spec)
+        O = self.codec.size
         if O % cfg.dit_tokens:
             raise ModelError(f"model.dit_tokens={cfg.dit_tokens} does not divide the "
                              f"observation size {O} of {spec.obs_key}")
@@ -152,7 +152,8 @@ class NWMWorldModel(BaselineIO, WorldModel):
 
     def _inputs(self, x: dict):
         """(o_t in model units, a_t, reset_t) of x {key: [B, (T,) ...]}."""
-        return self.observation(x), x[self.spec.action_key], self.flag(x, self.spec.reset_key)
+        return (self.codec.observation(x), x[self.spec.action_key],
+                self.flag(x, self.spec.reset_key))
 
     def _start(self, s, a, r):
         """The window before the first step [B, F, ...]: o_0 repeated, no actions, no resets."""
@@ -199,6 +200,3 @@ class NWMWorldModel(BaselineIO, WorldModel):
         past (for ``diagnose memory-map``, where it should separate mazes no better than the
         last 4 frames do)."""
         return {1: state[0].flatten(1)}
-
-    def as_input(self, pred, x_true: dict) -> dict:
-        return self.feedback(pred, x_true)

@@ -11,7 +11,8 @@ first observation of an episode inside a trajectory (the context spans episodes)
 
 Units: observations are normalised per dimension, z = (o - mean) / scale, with the constants
 of the dataset's spec (``data.spec``: fixed per family, so errors are comparable across
-datasets and models), and the decoder predicts the change: z_hat_{t+1} = z_t + g_O(g_S(h_t)).
+datasets and models; ``models/codec.py``'s ``RawCodec``, shared with the baselines), and the
+decoder predicts the change: z_hat_{t+1} = z_t + g_O(g_S(h_t)).
 paper: a linear decoder predicts o_{t+1}; here: it predicts o_{t+1} - o_t, because a cart-pole
 state moves little in tau = 0.02 s and the absolute target wastes the decoder's precision.
 """
@@ -24,7 +25,8 @@ import torch
 import torch.nn as nn
 
 from l2world.data.spec import DataSpec
-from l2world.models.base import ModelError, WorldModel, register
+from l2world.models.base import ModelError, register
+from l2world.models.codec import CodecWorldModel
 from l2world.models.recall import RecallHead
 from l2world.models.sequence import SequenceConfig, SequenceModel, lever_options
 
@@ -99,14 +101,14 @@ L2WORLD_SIZES: dict[str, dict] = {
 
 
 @register("l2world-raw")
-class RawWorldModel(WorldModel):
+class RawWorldModel(CodecWorldModel):
     """L2World on raw state vectors: one token per step, trained end to end."""
 
     Config = WorldModelConfig
     presets, default_preset = L2WORLD_SIZES, "cartpole"
 
     def __init__(self, cfg: WorldModelConfig, spec: DataSpec, chunk_size: int = 16):
-        super().__init__(cfg, spec)
+        super().__init__(cfg, spec)  # self.codec: a RawCodec (normalisation, metrics, feedback)
         d, obs_dim = cfg.d_model, spec.obs_shape[0]
         self.obs_enc = nn.Linear(obs_dim, d)  # f_O
         self.act_enc = nn.Embedding(spec.n_actions, d)  # f_A: a 1-layer MLP on one-hot actions
@@ -117,10 +119,6 @@ class RawWorldModel(WorldModel):
         self.recall = RecallHead(obs_dim, spec.n_actions) if cfg.recall_head else None
         nn.init.zeros_(self.obs_dec.weight)
         nn.init.zeros_(self.obs_dec.bias)
-        mean = spec.obs_mean or (0.0,) * obs_dim
-        scale = spec.obs_scale or (1.0,) * obs_dim
-        self.register_buffer("obs_mean", torch.tensor(mean), persistent=False)
-        self.register_buffer("obs_scale", torch.tensor(scale), persistent=False)
 
     @classmethod
     def check_spec(cls, spec: DataSpec, use: str) -> None:
@@ -128,20 +126,9 @@ class RawWorldModel(WorldModel):
             raise ModelError(f"l2world-raw needs raw vector observations, the data holds "
                              f"{spec.obs_kind} {list(spec.obs_shape)}")
 
-    @property
-    def train_keys(self) -> tuple[str, ...]:
-        return self.spec.step_keys
-
-    def eval_keys(self, spec: DataSpec) -> tuple[str, ...]:
-        self.check_spec(spec, "eval")
-        if spec.obs_shape != self.spec.obs_shape or spec.n_actions > self.spec.n_actions:
-            raise ModelError(f"evaluation data {list(spec.obs_shape)} obs / {spec.n_actions} "
-                             f"actions do not fit a model of {list(self.spec.obs_shape)} / "
-                             f"{self.spec.n_actions}")
-        return spec.step_keys
-
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs - self.obs_mean) / self.obs_scale
+        """z = (o - mean) / scale with the spec's constants."""
+        return self.codec.normalise(obs)
 
     def _inputs(self, x: dict):
         s = self.spec
@@ -190,7 +177,7 @@ class RawWorldModel(WorldModel):
     def _valid(self, x: dict, t, shape) -> torch.Tensor:
         key = self.spec.terminated_key
         if key is None:
-            return torch.ones(shape, dtype=torch.float32, device=self.obs_mean.device)
+            return torch.ones(shape, dtype=torch.float32, device=self.codec.obs_mean.device)
         return (~x[key][:, t].bool()).float()
 
     @torch.no_grad()
@@ -206,29 +193,5 @@ class RawWorldModel(WorldModel):
                                    recall_state)
         return pred[:, 0], state
 
-    def as_input(self, pred, x_true: dict) -> dict:
-        """Prediction z_hat [B, O] (normalised) -> the next step's input in o units, with the
-        true action; reset 0, because the predicted state continues the episode."""
-        s = self.spec
-        x = {**x_true, s.obs_key: pred * self.obs_scale + self.obs_mean}
-        if s.reset_key:
-            x[s.reset_key] = torch.zeros_like(x_true[s.reset_key])
-        return x
-
     def memory_features(self, state) -> dict[int, torch.Tensor]:
         return gsa_memory_features(self._split(state)[0], self.seq.config.pattern)
-
-    def errors(self, pred, x: dict, x_next: dict) -> dict[str, torch.Tensor]:
-        """{"mse": normalised MSE [B]}, NaN where the step from o_t ended the episode; with
-        "copy_last" in the spec's ``extra["references"]`` (the top-down maze vectors) also
-        "mse_copy_last", the same error of predicting o_{t+1} = o_t (the reference line)."""
-        truth = self.normalise(x_next[self.spec.obs_key])
-        out = {"mse": ((pred - truth) ** 2).mean(-1)}
-        if "copy_last" in self.spec.extra.get("references", ()):
-            out["mse_copy_last"] = ((self.normalise(x[self.spec.obs_key]) - truth) ** 2).mean(-1)
-        key = self.spec.terminated_key
-        if key is not None:
-            ended = x[key].bool()
-            out = {k: torch.where(ended, torch.full_like(v, float("nan")), v)
-                   for k, v in out.items()}
-        return out
