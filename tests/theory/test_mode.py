@@ -212,7 +212,7 @@ def test_rerun_keeps_finished_models_and_refuses_another_config(tmp_path):
     lines = []
     run_mode(tmp_path, preset_config("tiny", env_counts=(2, 3), steps=3, workers=1,
                                      bootstrap=10), log=lines.append)
-    assert any("gsa-E2: already trained" in m for m in lines)
+    assert any(m.startswith("complete, kept: ") and "train gsa-E2" in m for m in lines)
     assert any("training gsa-E3" in m for m in lines)
     assert (tmp_path / "runs/gsa-E2/model.pt").read_bytes() == weights
     assert (tmp_path / "runs/gsa-E3/model.pt").is_file()
@@ -269,7 +269,8 @@ def test_terminated_parallel_run_keeps_finished_models_and_resumes(tmp_path):
         assert (d / "model.pt").is_file() == (d / "config.json").is_file()
     lines = []
     run_mode(tmp_path, cfg, log=lines.append)
-    assert all(any(f"{n}: already trained" in m for m in lines) for n in done), lines
+    kept = [m for m in lines if m.startswith("complete, kept: ")]
+    assert all(any(f"train {n}" in m for m in kept) for n in done), lines
     assert (tmp_path / "runs/gsa-E5/model.pt").is_file() and (tmp_path / "report.md").is_file()
 
 

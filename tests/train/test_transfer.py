@@ -122,4 +122,5 @@ def test_transfer_chain_tiny(tmp_path, monkeypatch):
     monkeypatch.setattr(trainer, "train", no_training)
     monkeypatch.setattr("l2world.train.vae.train_vae", no_training)
     monkeypatch.setattr("l2world.eval.evaluate.evaluate", no_training)
+    monkeypatch.setattr("l2world.report.report.report", no_training)  # the summary too
     run_transfer(cfg, maze_run, mw, [unseen], out, progress=False)

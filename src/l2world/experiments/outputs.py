@@ -4,6 +4,7 @@ checkpoint at the run's last step, a results file's ``.json``)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from l2world.data.format import read_json
@@ -84,3 +85,57 @@ def diagnosed(out: Path, what: str, run: Path, data: Path, seed: int = 0) -> Out
     from l2world.eval.diagnose.common import result_path
     return result(out, lambda name, step: result_path(out, what, Path(run).name, name, step,
                                                       seed), run, data)
+
+
+def at_step(run: Path, steps: int) -> Output:
+    """A run (``train.trainer``) whose ``ckpt.pt`` is at step ``steps`` or later."""
+    run = Path(run)
+
+    def complete() -> bool:
+        ckpt = checkpoint(run / "ckpt.pt")
+        return ckpt is not None and int(ckpt.get("step", 0)) >= steps
+    return Output(run, complete)
+
+
+def older(marker: Path, inputs) -> bool:
+    """``marker`` is there and older than one of the existing files of ``inputs``."""
+    marker = Path(marker)
+    if not marker.is_file():
+        return False
+    t = marker.stat().st_mtime_ns
+    return any(Path(p).is_file() and Path(p).stat().st_mtime_ns > t for p in inputs)
+
+
+def newer(output: Output, marker: Path, inputs) -> Output:
+    """``output``, complete only while ``marker`` (the file its stage writes last) is no older
+    than each existing file of ``inputs`` (those its input stages write last), as in make: an
+    input stage redone after it (its output deleted, say) makes this stage run again too."""
+    marker, inputs = Path(marker), [Path(p) for p in inputs]
+    return Output(output.path, lambda: output.complete() and marker.is_file()
+                  and not older(marker, inputs))
+
+
+def stamp_path(path: Path) -> Path:
+    """Where ``write_stamp`` records the inputs of the stage that wrote ``path``."""
+    path = Path(path)
+    return path.with_name(path.name + ".stage.json")
+
+
+def write_stamp(path: Path, stamp: dict) -> None:
+    """Record ``stamp`` (a stage's inputs, JSON) beside ``path``, once ``path`` is written."""
+    from l2world.data.format import write_json_atomic
+    write_json_atomic(stamp_path(path), stamp)
+
+
+def stamped(path: Path, stamp: dict) -> Output:
+    """A file whose stage recorded its inputs with ``write_stamp``: complete when both are
+    there and the recorded inputs are ``stamp`` (another config, other runs: written again)."""
+    path = Path(path)
+    want = json.loads(json.dumps(stamp))
+
+    def complete() -> bool:
+        try:
+            return path.is_file() and json.loads(stamp_path(path).read_text()) == want
+        except (OSError, ValueError):  # no stamp, or a torn one: written again
+            return False
+    return Output(path, complete)

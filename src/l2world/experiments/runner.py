@@ -99,7 +99,8 @@ class _Queue:
 
 
 def run_stages(stages, jobs: int = 1, log=print, progress: bool = True,
-               threads: int | None = 1, poll_s: float = 15.0) -> dict[str, object]:
+               threads: int | None = 1, poll_s: float = 15.0,
+               stop_workers: bool = False) -> dict[str, object]:
     """Run what is not complete yet; returns {stage name: its return value} of those that ran.
     ``jobs`` > 1: the stages not marked ``here`` run in that many spawned processes, without
     their own progress bars (one bar here follows the trainings' logged steps); ``jobs`` = 1:
@@ -148,6 +149,11 @@ def run_stages(stages, jobs: int = 1, log=print, progress: bool = True,
                     raise _failed(s, e, log)
                 q.finished.add(s.name)
                 log(f"{s.name}: done")
+    except BaseException:
+        if stop_workers and pool is not None:
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()  # no public way before Python 3.14 (terminate_workers)
+        raise
     finally:
         bar.close()
         if pool is not None:

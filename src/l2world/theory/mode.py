@@ -43,6 +43,10 @@ Run directory (``save_run``/``load_run``): ``config.json`` (family, model and tr
 loss curve), ``model.pt`` (state dict), both written atomically, and ``metrics.jsonl`` (the
 loss of every step). While it trains it holds ``ckpt.pt`` instead of the first two (the one
 training loop, ``train.loop``): a killed model resumes from its last checkpoint.
+
+``run_mode`` is a list of stages (``mode_stages``, ``experiments.runner``): a training per
+model, an evaluation per run (``results/<name>.csv.gz``, then its exact binned curves in
+``curves/<name>.json``) and the summary; a rerun skips each stage whose output is complete.
 """
 
 from __future__ import annotations
@@ -51,7 +55,6 @@ import dataclasses
 import json
 import os
 import signal
-import sys
 import tempfile
 import threading
 import time
@@ -409,77 +412,23 @@ def _train_and_save(cfg: ModeConfig, n_envs: int, run: Path, on_step=None) -> Pa
     return Path(run)
 
 
-def train_all(cfg: ModeConfig, runs_dir: Path, log=print, on_step=None) -> list[Path]:
-    """Train a model per |E| of cfg and training seed k < cfg.seeds into
-    runs_dir/<run_name(|E|, k)>, ``cfg.workers`` at a time (one process each). Models already
-    there with the same config are kept, and one killed while it trained resumes from its
-    checkpoint. ``on_step``: see ``train_model`` (picklable: it goes to the
-    worker processes)."""
-    plan = {run_name(E, k): (dataclasses.replace(cfg, train_seed=k), E)
-            for E in cfg.env_counts for k in range(cfg.seeds)}
-    runs = {name: Path(runs_dir) / name for name in plan}
-    todo = [n for n, r in runs.items() if not _trained_with(r, plan[n][0])]
-    for name in [n for n in runs if n not in todo]:
-        log(f"{name}: already trained in {runs[name]}, kept")
-    if todo:
-        log(f"training {', '.join(todo)} ({min(cfg.workers, len(todo))} at a time)")
-    # SIGTERM stops the job like Ctrl-C (the CLI exits 130); a model being trained
-    # checkpoints first (its loop's own handler) and resumes on the next run
-    main = threading.current_thread() is threading.main_thread()   # signal needs main
-    old = signal.signal(signal.SIGTERM, _terminate) if main else None
+def _train_stage(cfg: ModeConfig, n_envs: int, run: Path, on_step=None) -> Path:
+    """A training stage. In a worker process of the stage runner a stop (its parent's SIGTERM
+    on an interrupt) ends the process with 130 once the checkpoint is written, so the parent
+    does not wait for it; in this process the stop propagates (the CLI exits 130)."""
+    import multiprocessing as mp
+
+    from l2world.train.loop import Stopped
     try:
-        if cfg.workers == 1 or len(todo) == 1:
-            for name in todo:
-                _train_and_save(*plan[name], runs[name], on_step)
-        elif todo:
-            _train_in_processes(plan, todo, runs, on_step)
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, old)
-    return list(runs.values())
+        return _train_and_save(cfg, n_envs, run, on_step)
+    except Stopped:
+        if mp.parent_process() is None:
+            raise
+        os._exit(130)
 
 
 def _terminate(signum, frame):
     raise KeyboardInterrupt("terminated")
-
-
-def _worker(*args) -> None:
-    """A training process: stopped by a signal (the parent's terminate(), Ctrl-C on the
-    terminal), it has checkpointed; it exits with 130 and no traceback."""
-    from l2world.train.loop import Stopped
-    try:
-        _train_and_save(*args)
-    except Stopped:
-        sys.exit(130)
-
-
-def _train_in_processes(plan: dict, todo: list[str], runs: dict, on_step=None) -> None:
-    """One spawned process per model (plan: name -> (config, |E|)), ``workers`` at a time. On
-    an interrupt, SIGTERM or a failed model the others are terminated: what is on disk is
-    finished models only."""
-    import multiprocessing as mp
-
-    ctx, pending, running = mp.get_context("spawn"), list(todo), []
-    workers = plan[todo[0]][0].workers
-    try:
-        while pending or running:
-            while pending and len(running) < workers:
-                name = pending.pop(0)
-                proc = ctx.Process(target=_worker,
-                                   args=(*plan[name], runs[name], on_step), name=name)
-                proc.start()
-                running.append((name, proc))
-            time.sleep(0.1)
-            for name, proc in list(running):
-                if proc.exitcode is not None:
-                    running.remove((name, proc))
-                    if proc.exitcode != 0:
-                        raise L2WorldError(f"training {name} failed (exit code "
-                                           f"{proc.exitcode}; its traceback is above)")
-    finally:
-        for _, proc in running:
-            proc.terminate()
-            proc.join()
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -606,35 +555,132 @@ def summarise(curves: dict) -> dict:
     return out
 
 
-def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
-             command: str = "l2world theory mode", on_step=None) -> dict:
-    """Train cfg's models into out/runs (unless ``runs`` given), evaluate, diagnose, write
-    out/results/*.csv.gz, out/mode.json, out/mode.png, out/mode_vs_envs.png and
-    out/report.md (``theory.mode_report``). on_step: see ``train_model``."""
+def _evaluate_stage(run: Path, bootstrap: int, out: Path) -> Path:
+    """Evaluate one run dir: ``results/<name>.csv.gz``, then its binned curves (exact, for
+    the summary) in ``curves/<name>.json``, the stage's last file."""
+    from l2world.data.format import write_json_atomic
+
+    meta, spec, model = load_run(run)
+    name = meta["name"]
+    rcfg = ModeConfig(**{**meta["mode"], "bootstrap": bootstrap})
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    curves = evaluate_run(model, spec, rcfg, out / "results" / f"{name}.csv.gz", name)
+    path = out / "curves" / f"{name}.json"
+    path.parent.mkdir(exist_ok=True)
+    write_json_atomic(path, {"run": str(Path(run).resolve()), "curves": {
+        k: {sp: c.tolist() for sp, c in d.items()} for k, d in curves.items()}})
+    return path
+
+
+def _evaluated(run: Path, results: Path, path: Path) -> bool:
+    """The results file is there and ``path`` holds the curves of ``run`` (not of another run
+    of that name), written after its model."""
+    from l2world.experiments.outputs import older
+
+    try:
+        ok = json.loads(path.read_text())["run"] == str(Path(run).resolve())
+    except (OSError, ValueError, KeyError):  # not there, or of another layout: evaluate again
+        return False
+    return ok and results.is_file() and not older(path, [Path(run) / "model.pt"])
+
+
+def _summary_stage(out: Path, runs: list[tuple[str, Path]], bootstrap: int, command: str,
+                   t0: float, stamp: dict) -> dict:
+    """Diagnose every run from its curves: ``mode.png``, ``mode_vs_envs.png``, ``report.md``
+    (``theory.mode_report``), then ``mode.json`` and its stamp (the stage's inputs)."""
+    from l2world.experiments.outputs import write_stamp
     from l2world.theory import mode_report
 
-    t0 = time.time()
-    out = Path(out)
-    cfg = cfg or ModeConfig()
-    if not runs:
-        runs = train_all(cfg, out / "runs", log, on_step)
-    loaded = [load_run(r) for r in runs]     # fail early on a bad run dir
-    (out / "results").mkdir(parents=True, exist_ok=True)
     summary, all_curves = {"models": {}, "command": command}, {}
-    for meta, spec, model in loaded:
-        name = meta["name"]
-        rcfg = ModeConfig(**{**meta["mode"], "bootstrap": cfg.bootstrap})
-        log(f"evaluating {name}")
-        curves = evaluate_run(model, spec, rcfg, out / "results" / f"{name}.csv.gz", name)
+    for name, run in runs:
+        meta = json.loads((Path(run) / "config.json").read_text())
+        spec, rcfg = FamilySpec.from_dict(meta["family"]), ModeConfig(
+            **{**meta["mode"], "bootstrap": bootstrap})
+        saved = json.loads((out / "curves" / f"{name}.json").read_text())["curves"]
+        curves = {k: {sp: np.array(c) for sp, c in d.items()} for k, d in saved.items()}
         all_curves[name] = curves
         summary["models"][name] = {
             "n_envs": spec.n_envs, "train_seed": rcfg.train_seed,
             "family": spec.to_dict(), "final_loss": float(np.mean(meta["losses"][-20:])),
             "bins": log_bins(rcfg.seq_len).tolist(),
-            "diagnosis": diagnose(curves, cfg.bootstrap, rcfg.seed),
+            "diagnosis": diagnose(curves, bootstrap, rcfg.seed),
             "curves": summarise(curves)}
     summary["by_envs"] = mode_report.over_seeds(summary)
     summary["seconds"] = time.time() - t0
     mode_report.write(summary, all_curves, out)
     atomic_write(out / "mode.json", lambda p: p.write_text(json.dumps(summary, indent=1)))
+    write_stamp(out / "mode.json", stamp)
     return summary
+
+
+def mode_stages(out: Path, cfg: ModeConfig, runs=(), command: str = "l2world theory mode",
+                on_step=None, t0: float | None = None) -> list:
+    """The stages of ``run_mode`` (``experiments.runner``): ``train <name>`` per model of cfg
+    (none when ``runs`` are given), ``evaluate <name>`` per run, ``summary``."""
+    from functools import partial
+
+    from l2world.experiments import outputs
+    from l2world.experiments.runner import Output, Stage
+
+    out = Path(out)
+    stages = []
+    if not runs:
+        plan = {run_name(E, k): (dataclasses.replace(cfg, train_seed=k), E)
+                for E in cfg.env_counts for k in range(cfg.seeds)}
+        runs = [out / "runs" / name for name in plan]
+        stages = [Stage(f"train {name}", _train_stage, (*plan[name], out / "runs" / name,
+                                                          on_step),
+                        outputs=(Output(out / "runs" / name, partial(
+                            _trained_with, out / "runs" / name, plan[name][0])),))
+                  for name in plan]
+        names = list(plan)
+    else:
+        names = [load_run(r)[0]["name"] for r in runs]     # fail early on a bad run dir
+    trained = {s.name for s in stages}
+    for name, run in zip(names, runs):
+        path = out / "curves" / f"{name}.json"
+        stages.append(Stage(f"evaluate {name}", _evaluate_stage, (Path(run), cfg.bootstrap, out),
+                            inputs=tuple({f"train {name}"} & trained), here=True,
+                            outputs=(Output(path, partial(
+                                _evaluated, run, out / "results" / f"{name}.csv.gz", path)),)))
+    stamp = {"runs": [str(Path(r).resolve()) for r in runs], "bootstrap": cfg.bootstrap,
+             "command": command}
+    done = outputs.newer(outputs.stamped(out / "mode.json", stamp), out / "mode.json",
+                         [out / "curves" / f"{n}.json" for n in names])
+    stages.append(Stage("summary", _summary_stage,
+                        (out, list(zip(names, map(Path, runs))), cfg.bootstrap, command,
+                         time.time() if t0 is None else t0, stamp),
+                        inputs=tuple(f"evaluate {n}" for n in names), outputs=(done,),
+                        here=True))
+    return stages
+
+
+def run_mode(out: Path, cfg: ModeConfig | None = None, runs=(), log=print,
+             command: str = "l2world theory mode", on_step=None) -> dict:
+    """Train cfg's models into out/runs (unless ``runs`` given), evaluate, diagnose, write
+    out/results/*.csv.gz, out/curves/*.json, out/mode.json, out/mode.png,
+    out/mode_vs_envs.png and out/report.md (``theory.mode_report``), as stages
+    (``mode_stages``): a rerun skips every stage whose output is complete (a finished model
+    trained with the same weights-relevant config, an evaluation of the run as it is now, a
+    summary of these evaluations) and resumes a killed training from its checkpoint. Models
+    train ``cfg.workers`` at a time in their own processes. on_step: see ``train_model``."""
+    from l2world.experiments.runner import run_stages
+
+    out = Path(out)
+    cfg = cfg or ModeConfig()
+    stages = mode_stages(out, cfg, runs, command, on_step, time.time())
+    todo = [s for s in stages if s.name.startswith("train ") and not s.complete()]
+    jobs = cfg.workers if len(todo) > 1 else 1
+    if todo:
+        log(f"training {', '.join(s.name[len('train '):] for s in todo)} "
+            f"({min(jobs, len(todo))} at a time)")
+    # SIGTERM stops the job like Ctrl-C (the CLI exits 130); a model being trained
+    # checkpoints first (its loop's own handler) and resumes on the next run
+    main = threading.current_thread() is threading.main_thread()   # signal needs main
+    old = signal.signal(signal.SIGTERM, _terminate) if main else None
+    try:
+        values = run_stages(stages, jobs, log, progress=False, threads=None, stop_workers=True)
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old)
+    return values.get("summary") or json.loads((out / "mode.json").read_text())

@@ -2,8 +2,10 @@
 
 paper: pre-train on mazes, fine-tune on ProcTHOR with a new VAE and the transition model
 initialised from the maze run; here: MiniWorld (docs/miniworld.md), because ai2thor downloads a
-Unity build at run time. Stages, each skipped when its artefact is complete, so that the same
-command resumes a killed study (``OUT/``):
+Unity build at run time. Stages (``experiments.runner``), each skipped when its declared
+output is complete, evaluations and the summary included, so that the same command resumes a
+killed study (``OUT/``); a stage whose input stage was redone after it (its output deleted, a
+newer file there) is redone too:
 
 1. ``vae/``: train-vae on the new domain's frames, with the maze run's VAE architecture (so
    that the latent size, and with it the transition model's input, matches);
@@ -20,7 +22,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import json
 import math
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,9 +83,9 @@ def _percent(f: float) -> str:
     return f"f{round(100 * f):03d}"
 
 
-def _vae(cfg: TransferConfig, maze_meta: dict, train_set: Path, out: Path) -> Path:
-    from l2world.models.vae import read_checkpoint
-    from l2world.train.vae import train_vae
+def _vae_config(cfg: TransferConfig, maze_meta: dict, train_set: Path):
+    """The train-vae config of the new domain: the maze run's VAE architecture, the
+    ``vae_preset`` optimisation; refused before any stage if the maze run cannot be used."""
     from l2world.train.vae_config import PRESETS as VAE_PRESETS
     from l2world.train.vae_config import VAETrainConfig
     vae = maze_meta["spec"].get("extra", {}).get("vae")
@@ -93,13 +98,8 @@ def _vae(cfg: TransferConfig, maze_meta: dict, train_set: Path, out: Path) -> Pa
                             f"{arch['resolution']}x{arch['resolution']}; generate the new "
                             f"domain with --resolution {arch['resolution']}")
     arch["channels"] = tuple(arch["channels"])
-    vcfg = build(VAETrainConfig, VAE_PRESETS, [cfg.vae_preset],
+    return build(VAETrainConfig, VAE_PRESETS, [cfg.vae_preset],
                  {**arch, "max_steps": cfg.vae_steps, "seed": cfg.seed, "threads": cfg.threads})
-    if (out / "ckpt.pt").exists():
-        _, ckpt, _ = read_checkpoint(out)
-        if ckpt.get("step", 0) >= ckpt.get("total_steps", math.inf):
-            return out
-    return train_vae(vcfg, train_set, out, progress=False)
 
 
 def subset(src: Path, frac: float, out: Path) -> Path:
@@ -146,64 +146,126 @@ def _run_config(cfg: TransferConfig, maze_meta: dict, init_from: str, traj_len: 
                                     ckpt_every=max(1, cfg.steps // 4), keep_every=0))
 
 
-def _finished(run: Path, steps: int) -> bool:
-    import torch
-    if not (run / "ckpt.pt").exists():
-        return False
-    return int(torch.load(run / "ckpt.pt", map_location="cpu", weights_only=False)
-               .get("step", 0)) >= steps
+def _cleared(path: Path, marker: Path, inputs) -> Path:
+    """Remove ``path`` (a dataset or run of this study) if ``marker`` in it is older than one
+    of ``inputs``: its input stage was redone since, so it is made again, not resumed."""
+    from l2world.experiments.outputs import older
+    if older(marker, inputs):
+        shutil.rmtree(path)
+    return path
+
+
+def _encode(vae: Path, train_set: Path, latents: Path, threads: int) -> Path:
+    from l2world.train.encode import encode_dataset
+    _cleared(latents, latents / "manifest.json", [vae / "ckpt.pt"])
+    return encode_dataset(vae, train_set, latents, progress=False, threads=threads)
+
+
+def _subset(latents: Path, frac: float, data: Path) -> Path:
+    return subset(latents, frac, _cleared(data, data / "manifest.json",
+                                          [latents / "manifest.json"]))
+
+
+def _train(cfg: TransferConfig, maze_meta: dict, init: str, data: Path, run: Path,
+           train, progress: bool) -> Path:
+    """One world-model run on ``data`` (its trajectory length is known once it is written)."""
+    _cleared(run, run / "ckpt.pt", [data / "manifest.json"])
+    traj_len = int(ShardedDataset(data).manifest["config"]["traj_len"])
+    return train(_run_config(cfg, maze_meta, init, traj_len), data, run, progress=progress)
 
 
 def run_transfer(cfg: TransferConfig, maze_run: str | Path, train_set: str | Path,
                  eval_sets: list, out: str | Path, progress: bool = True) -> Path:
-    """The whole study into ``out`` (resumable); returns the path of ``transfer.json``."""
+    """The whole study into ``out`` (resumable: ``experiments.runner``, every stage skipped
+    when its output is complete, and redone when an input stage was redone after it); returns
+    the path of ``transfer.json``."""
     from l2world.eval.evaluate import evaluate, results_path
-    from l2world.report.report import report
-    from l2world.train.encode import encode_dataset
+    from l2world.experiments import outputs
+    from l2world.experiments.runner import Output, Stage, run_stages
     from l2world.train.trainer import train
+    from l2world.train.vae import train_vae
     maze_run, train_set, out = Path(maze_run), Path(train_set), Path(out)
     if not (maze_run / "config.json").exists():
         raise TransferError(f"--maze-run {maze_run}: not an l2world run (no config.json)")
     maze_meta = read_json(maze_run / "config.json")
     if not eval_sets:
         raise TransferError("--eval: give at least one evaluation set (the unseen one first)")
+    eval_sets = [Path(e) for e in eval_sets]
+    vcfg = _vae_config(cfg, maze_meta, train_set)
     out.mkdir(parents=True, exist_ok=True)
-    note = lambda s: print(f"transfer: {s}", flush=True) if progress else None  # noqa: E731
-    note("vae")
-    vae = _vae(cfg, maze_meta, train_set, out / "vae")
-    note("encode")
-    latents = encode_dataset(vae, train_set, out / "latents", progress=False,
-                             threads=cfg.threads)
-    traj_len = int(ShardedDataset(latents).manifest["config"]["traj_len"])
-    runs = []
+    vae, latents, results = out / "vae", out / "latents", out / "results"
+    stages = [Stage("vae", train_vae, (vcfg, train_set, vae), {"progress": False},
+                    outputs=(outputs.vae_trained(vae),)),
+              Stage("latents", _encode, (vae, train_set, latents, cfg.threads), inputs=("vae",),
+                    outputs=(outputs.newer(outputs.dataset(latents), latents / "manifest.json",
+                                           [vae / "ckpt.pt"]),))]
+    runs, evals = [], []
     for f in cfg.fractions:
-        data = subset(latents, f, out / "data" / _percent(f))
+        data = out / "data" / _percent(f)
+        stages.append(Stage(f"subset {_percent(f)}", _subset, (latents, f, data),
+                            inputs=("latents",), outputs=(outputs.newer(
+                                outputs.dataset(data), data / "manifest.json",
+                                [latents / "manifest.json"]),)))
         for kind, init in (("pretrained", str(maze_run.resolve())), ("scratch", "")):
             run = out / "runs" / f"{kind}-{_percent(f)}"
-            if not _finished(run, cfg.steps):
-                note(f"train {run.name}")
-                train(_run_config(cfg, maze_meta, init, traj_len), data, run, progress=progress)
-            runs.append({"run": str(run), "init": kind, "fraction": f,
-                         "n_trajectories": len(ShardedDataset(data))})
-    results = out / "results"
+            runs.append({"run": run, "init": kind, "fraction": f, "data": data})
+            stages.append(Stage(f"train {run.name}", _train,
+                                (cfg, maze_meta, init, data, run, train, progress),
+                                inputs=(f"subset {_percent(f)}",), outputs=(outputs.newer(
+                                    outputs.at_step(run, cfg.steps), run / "ckpt.pt",
+                                    [data / "manifest.json"]),)))
     for r in runs:
-        step = cfg.steps
+        run = r["run"]
         for ds in eval_sets:
             name = ShardedDataset(ds).manifest["name"]
-            if not results_path(results, Path(r["run"]).name, name, step, 0).with_suffix(
-                    ".json").exists():
-                note(f"evaluate {Path(r['run']).name} on {name}")
-                evaluate(r["run"], ds, results, batch_size=64, progress=False,
-                         threads=cfg.threads, contexts=cfg.contexts, horizons=cfg.horizons)
+            done = results_path(results, run.name, name, cfg.steps, 0).with_suffix(".json")
+            evals.append(done)
+            stages.append(Stage(f"evaluate {run.name} on {name}", evaluate, (run, ds, results),
+                                dict(batch_size=64, progress=False, threads=cfg.threads,
+                                     contexts=cfg.contexts, horizons=cfg.horizons),
+                                inputs=(f"train {run.name}",), outputs=(outputs.newer(
+                                    outputs.file(done), done, [run / "ckpt.pt"]),)))
+    inputs = _inputs(cfg, maze_run, train_set, eval_sets)
+    stages.append(Stage("summary", _summary, (inputs, runs, results, out),
+                        inputs=tuple(s.name for s in stages if s.name.startswith("evaluate ")),
+                        outputs=(Output(out / "transfer.json", functools.partial(
+                            _summarised, out, inputs, evals)),)))
+    run_stages(stages, jobs=1, threads=None, progress=progress,
+               log=lambda m: print(f"transfer: {m}", flush=True) if progress else None)
+    return out / "transfer.json"
+
+
+def _inputs(cfg: TransferConfig, maze_run: Path, train_set: Path, eval_sets: list) -> dict:
+    """What ``transfer.json`` records of the study's inputs (its summary is of these)."""
+    return {"maze_run": str(maze_run.resolve()), "train_set": str(train_set.resolve()),
+            "eval_sets": [str(Path(e).resolve()) for e in eval_sets],
+            "config": dataclasses.asdict(cfg)}
+
+
+def _summary(inputs: dict, runs: list[dict], results: Path, out: Path) -> Path:
+    """``report/`` over the results, then ``transfer.json``, ``transfer.png`` and, last,
+    ``transfer.md``."""
+    from l2world.report.report import report
     report([results], out / "report")
-    summary = {"maze_run": str(maze_run.resolve()), "train_set": str(train_set.resolve()),
-               "eval_sets": [str(Path(e).resolve()) for e in eval_sets],
-               "config": dataclasses.asdict(cfg), "runs": runs,
-               "summary": summarise(results, cfg.early_t)}
+    rows = [{"run": str(r["run"]), "init": r["init"], "fraction": r["fraction"],
+             "n_trajectories": len(ShardedDataset(r["data"]))} for r in runs]
+    summary = {**inputs, "runs": rows, "summary": summarise(results, inputs["config"]["early_t"])}
     write_json_atomic(out / "transfer.json", summary)
     plot_transfer(summary, out / "transfer.png")
     (out / "transfer.md").write_text(summary_markdown(summary))
     return out / "transfer.json"
+
+
+def _summarised(out: Path, inputs: dict, evals: list[Path]) -> bool:
+    """The summary is written (``transfer.md`` last), of these inputs, after every
+    evaluation."""
+    from l2world.experiments.outputs import older
+    files = [out / "transfer.json", out / "transfer.png", out / "transfer.md",
+             out / "report" / "report.md"]
+    if not all(f.is_file() for f in files) or older(out / "transfer.md", evals):
+        return False
+    recorded = read_json(out / "transfer.json")
+    return {k: recorded.get(k) for k in inputs} == json.loads(json.dumps(inputs))
 
 
 def plot_transfer(s: dict, path: Path) -> Path:
