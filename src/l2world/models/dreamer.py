@@ -46,7 +46,7 @@ from l2world.models.rssm import (BlockGRU, kl_balance, mlp, mode, sample_st, sym
                                  unimix_logits)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class DreamerConfig:
     # DreamerV3's "size50m" RSSM (its configs.yaml): deter 4096, hidden 512, 32 x 32 latents
     deter: int = 4096  # D, deterministic state h_t

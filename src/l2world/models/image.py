@@ -43,7 +43,7 @@ from l2world.models.world_model import L2WORLD_SIZES, LatentDecoder, gsa_memory_
 MIN_SIGMA = 1e-3  # floor of the predicted std: keeps log(sigma_hat) and the KL finite
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ImageModelConfig:
     d_model: int = 1024  # D
     n_layers: int = 18  # L

@@ -46,7 +46,7 @@ from l2world.models.codec import CodecWorldModel
 from l2world.models.cdit import CDiT, Diffusion
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class NWMConfig:
     # NWM's CDiT-XL (width 1152, 28 blocks, 16 heads) on 4 context frames
     dit_width: int = 1152  # W, token width

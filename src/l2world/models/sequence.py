@@ -25,7 +25,7 @@ from l2world.models.gsa import GatedSlotAttention
 from l2world.models.ops.gsa.naive import State
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SequenceConfig:
     d_model: int = 128  # D: width of the residual stream (input and output features)
     n_layers: int = 4  # L: number of GSA + MLP blocks

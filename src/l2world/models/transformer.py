@@ -16,7 +16,7 @@ from l2world.models.sequence import SequenceConfig
 from l2world.models.world_model import L2WORLD_SIZES, RawWorldModel
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TransformerConfig:
     d_model: int = 128  # D
     n_layers: int = 4  # attention + MLP blocks

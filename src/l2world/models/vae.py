@@ -34,7 +34,7 @@ MIN_STD = 1e-4  # sigma = softplus(.) + MIN_STD keeps std > 0 and log(std) finit
 INIT_STD_BIAS = -4.6  # softplus(-4.6) ~ 0.01
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class VAEConfig:
     resolution: int = 128  # H = W of the frames, pixels
     latent_dim: int = 1024  # Z, the paper's D

@@ -37,7 +37,7 @@ def _positive(cfg, *names):
             raise ModelError(f"model.{name} must be >= 1, got {getattr(cfg, name)}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class WorldModelConfig:
     d_model: int = 128  # D, hidden size of every module
     n_layers: int = 4  # L, sequence-model blocks

@@ -82,7 +82,7 @@ CKPT_EVERY = 100  # training steps between checkpoints (a model trains for ~1000
 # ----------------------------------------------------------------------------- configs
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ModeConfig:
     """``l2world theory mode``: the family, the two training-set sizes, model, training, eval."""
 
@@ -128,8 +128,9 @@ class ModeConfig:
                           diversity=self.diversity, n_unseen=self.n_unseen, seed=self.seed)
 
     def model_config(self) -> "TokenModelConfig":
-        return TokenModelConfig(self.n_states, self.n_actions, self.d_model, self.n_layers,
-                                self.n_heads, self.n_slots, self.token)
+        return TokenModelConfig(n_states=self.n_states, n_actions=self.n_actions,
+                                d_model=self.d_model, n_layers=self.n_layers,
+                                n_heads=self.n_heads, n_slots=self.n_slots, token=self.token)
 
 
 PRESETS: dict[str, dict] = {
@@ -153,7 +154,7 @@ def preset_config(name: str, overrides=(), **kw) -> ModeConfig:
 TOKENS = ("transition", "state-action")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TokenModelConfig:
     n_states: int = 4      # |S|: input states and output classes
     n_actions: int = 2     # |A|
