@@ -11,8 +11,9 @@ that learns in context loses more the smaller w is; one that only uses the last 
 not. Cart-pole sets also get the best-matching error of every environment.
 
 Memory is bounded: trajectories are streamed in time chunks with the state carried, and the
-batch and chunk sizes are fitted to a byte budget (``max_bytes``, default half the available
-RAM; ``eval.memory``), so a set of 10K-step frame trajectories never has to be in memory whole.
+batch, the chunk, the frames per ``prepare_inputs`` call and the result rows buffered are fitted
+to a byte budget (``max_bytes``, default half the available RAM; ``eval.memory``), so a set of
+10K-step frame trajectories never has to be in memory whole.
 
 Results go to ``OUT/<run>__<dataset>__step<NNNNNNN>__seed<S>.parquet`` (one file per run,
 checkpoint step, dataset and eval seed, so an early and the final checkpoint never overwrite
@@ -136,16 +137,16 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path,
     train_ids = set(read_json(run / "train_envs.json")["ids"])
     check_run_name(out, name, run)  # results are keyed by the run's name
     path = results_path(out, name, ds_name, step, cfg.seed)
-    writer = ResultsWriter(path, name, train_set, ds_name, step, cfg.seed)
     t0 = time.perf_counter()
     dev = next(model.parameters()).device
     plan = _plan(model, ds, keys, cfg, dev)
+    writer = ResultsWriter(path, name, train_set, ds_name, step, cfg.seed, plan.flush_rows)
     try:
         for a in tqdm(range(0, len(ds), plan.batch_size), desc=f"evaluate {name} on {ds_name}",
                       disable=not progress, dynamic_ncols=True):
             idx = np.arange(a, min(a + plan.batch_size, len(ds)))
             env = gather(ds, idx, None, 0, [env_key])[env_key] if env_key else idx
-            _write_batch(writer, model, ds, keys, idx, cfg, plan.chunk, env,
+            _write_batch(writer, model, ds, keys, idx, cfg, plan, env,
                          np.isin(env, list(train_ids)))
         info = {"model": name, "run_dir": str(run.resolve()), "model_name": model.name,
                 "train_set": train_set,
@@ -171,23 +172,38 @@ def _trajectory_length(ds: ShardedDataset, keys) -> int:
 
 
 def _plan(model: WorldModel, ds: ShardedDataset, keys, cfg: EvalConfig, dev) -> memory.Plan:
-    """Batch and chunk sizes under cfg.max_bytes, from the manifest and a two-step probe of
-    the model's state on one trajectory (its RNG draws undone, so results do not change)."""
+    """Batch, chunk, encoder batch and results buffer under cfg.max_bytes, from the manifest
+    and a probe of the model on three steps of one trajectory (``memory.TensorPeak``; its RNG
+    draws undone, so results do not change)."""
     L = _trajectory_length(ds, keys)
-    stored, floats = memory.step_bytes(ds.manifest, keys)
-    sizes = [0, 0]
+    fp = dict(L=L, step_bytes=memory.step_bytes(ds.manifest, keys), state_bytes=0)
     if L >= 3:
         with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
-            x = model.prepare_inputs(to_tensors(gather(ds, np.zeros(1, np.int64),
-                                                       np.zeros(1, np.int64), 3, keys), dev))
-            state = None
-            for t in range(2):
-                state = model.step(at(x, t), state)[1]
-                sizes[t] = _nbytes(state)
-    fp = memory.Footprint(L, stored, floats, sizes[0], max(0, sizes[1] - sizes[0]),
-                          max(cfg.restarts, default=1), max(cfg.horizons), cfg.restart_stride)
-    return memory.plan(fp, len(ds), cfg.batch_size, cfg.max_bytes or memory.default_max_bytes(),
-                       bool(cfg.restarts))
+            fp.update(_probe(model, to_tensors(gather(ds, np.zeros(1, np.int64),
+                                                      np.zeros(1, np.int64), 3, keys), dev)))
+    fp = memory.Footprint(**fp, lookback=max(cfg.restarts, default=1),
+                          lookahead=max(cfg.horizons), restart_stride=cfg.restart_stride,
+                          restarts=len(cfg.restarts))
+    return memory.plan(fp, len(ds), cfg.batch_size, cfg.max_bytes or memory.default_max_bytes())
+
+
+@torch.no_grad()
+def _probe(model: WorldModel, raw: dict) -> dict:
+    """Footprint fields measured on one trajectory of 3 steps: what ``prepare_inputs`` adds
+    per step and its peak per frame, and the state, its growth and the peak of a step with its
+    errors (``memory.TensorPeak``: tensors made by torch ops)."""
+    with memory.TensorPeak() as enc:
+        x = model.prepare_inputs(raw)
+    derived = sum(_nbytes(v) for k, v in x.items() if v is not raw.get(k)) // 3
+    state, sizes, work, n_metrics = None, [0, 0], 0, 0
+    for t in range(2):
+        with memory.TensorPeak() as m:
+            pred, state = model.step(at(x, t), state)
+            n_metrics = len(model.errors(pred, at(x, t), at(x, t + 1)))
+        sizes[t], work = _nbytes(state), max(work, m.peak)
+    return dict(derived_bytes=derived, encode_bytes=-(-enc.peak // 3), work_bytes=work,
+                state_bytes=sizes[0], state_growth=max(0, sizes[1] - sizes[0]),
+                n_metrics=n_metrics)
 
 
 def _nbytes(state) -> int:
@@ -198,21 +214,46 @@ def _nbytes(state) -> int:
     return sum(_nbytes(s) for s in state) if isinstance(state, (list, tuple)) else 0
 
 
+def _prepare(model: WorldModel, x: dict, frames: int) -> dict:
+    """``model.prepare_inputs`` on pieces of x of at most ``frames`` trajectory steps (0: all
+    at once), put back together: what it precomputes per step does not depend on the other
+    steps (the protocol), and its working memory is then the plan's encoder term."""
+    n = len(next(iter(x.values())))
+    S = max((v.shape[1] for v in x.values() if v.ndim >= 2), default=1)
+    if not frames or n * S <= frames:
+        return model.prepare_inputs(x)
+    rows, steps = (frames // S, S) if frames >= S else (1, frames)
+    out, made = dict(x), set()
+    for b0 in range(0, n, rows):
+        for t0 in range(0, S, steps):
+            def cut(v):
+                return v[b0:b0 + rows, t0:t0 + steps] if v.ndim >= 2 else v[b0:b0 + rows]
+            part = {k: cut(v) for k, v in x.items()}
+            for k, v in model.prepare_inputs(part).items():
+                if v is part.get(k):
+                    continue
+                if k not in made:  # the whole [n, S, ...] (or [n, ...]) output, filled piecewise
+                    made.add(k)
+                    out[k] = v.new_empty((n, S, *v.shape[2:]) if v.ndim >= 2 else (n, *v.shape[1:]))
+                cut(out[k])[...] = v
+    return out
+
+
 def _write_batch(writer: ResultsWriter, model: WorldModel, ds: ShardedDataset, keys,
-                 idx: np.ndarray, cfg: EvalConfig, chunk: int, env: np.ndarray,
+                 idx: np.ndarray, cfg: EvalConfig, plan: memory.Plan, env: np.ndarray,
                  seen: np.ndarray) -> None:
-    """The rows of one batch of trajectories, streamed ``chunk`` steps at a time: one-step
+    """The rows of one batch of trajectories, streamed ``plan.chunk`` steps at a time: one-step
     (k = 1) at every t, restarted one-step (metric <m>@w<w>) where asked, and once the stream
     is through, forked k > 1 at t = T in cfg.contexts."""
     L = _trajectory_length(ds, keys)
     stream = Stream(model, len(idx), L, cfg.contexts, cfg.horizons)
     lookback = max(cfg.restarts, default=1) - 1
     dev = next(model.parameters()).device
-    for a in range(0, L - 1, chunk):
-        e = min(a + chunk, L - 1)
+    for a in range(0, L - 1, plan.chunk):
+        e = min(a + plan.chunk, L - 1)
         lo, hi = max(0, a - lookback), min(L, e + stream.lookahead)
         b = gather(ds, idx, np.full(len(idx), lo), hi - lo, keys)
-        x = model.prepare_inputs(to_tensors(b, dev))
+        x = _prepare(model, to_tensors(b, dev), plan.encode_batch)
         results = [(m, v, np.arange(a, e) + 1, 1) for m, v in stream.feed(x, lo, a, e).items()]
         if e == L - 1:
             ctx, forked = np.array(cfg.contexts), stream.forked(masked=True)
