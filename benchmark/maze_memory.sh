@@ -34,6 +34,7 @@ declare -A RUNGS=(
   [lookup]="mixers=ag short_conv=4 gate_half_life_min=10 gate_half_life_max=1000 rope=false lookup_init=true"  # + lookup init
   [transformer]="short_conv=4"                                   # --model transformer
   [recall]="recall_head=true"                                    # today's GSA + the recall head
+  [state]="n_slots=256"                                          # more state: 4x the GSA slots
   [recall-short]="recall_head=true batch_size=160"  # the same on the short set (100-step trajectories)
 )
 order=(${@:-recall hybrid lookup nope transformer conv gates base})

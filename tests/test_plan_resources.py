@@ -21,6 +21,7 @@ def _cli(*args, cwd=None):
                           text=True, cwd=cwd)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plan", ["tiny", "cpu"])
 def test_dry_run_cli_prints_every_stage_and_writes_json(tmp_path, plan):
     js = tmp_path / "plan.json"

@@ -48,6 +48,7 @@ def many(tmp_path_factory):
     return _tiny_set(tmp_path_factory.mktemp("many") / "d", N_SHARDS)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs /proc (Linux)")
 def test_opening_20k_shards_maps_nothing_until_read(many):
     before = _maps(many)

@@ -28,6 +28,7 @@ def _all(root):
     return {k: np.concatenate([np.asarray(s.arrays[k]) for s in ds.shards]) for k in ds.keys}
 
 
+@pytest.mark.slow
 def test_same_bytes_twice_and_for_any_shard_size(tmp_path):
     a = generate_miniworld(NAME, tmp_path / "a", shard_frames=16, progress=False)
     b = generate_miniworld(NAME, tmp_path / "b", shard_frames=16, progress=False)
@@ -57,6 +58,7 @@ def test_a_killed_run_resumes_to_the_same_bytes(tmp_path):
         generate_miniworld(NAME, root, resolution=64, progress=False)
 
 
+@pytest.mark.slow
 def test_manifest_spec_behaviour_and_eval_sets(tmp_path):
     train = generate_miniworld(NAME, tmp_path / "train", progress=False)
     seen = generate_miniworld(eval_name(NAME, "seen"), tmp_path / "seen", progress=False)

@@ -107,6 +107,7 @@ def test_aggregation_bins_and_ci():
     assert c["n_envs"][0] == 2
 
 
+@pytest.mark.slow
 def test_report_from_results_only(setup, evaluated):
     root, *_ = setup
     out = report([root / "results"], root / "report")

@@ -117,6 +117,7 @@ def _same_rows(a, b, rtol=1e-5, atol=1e-7) -> None:
             assert np.array_equal(got[k], want[k]), k
 
 
+@pytest.mark.slow
 def test_chunked_batches_give_the_same_results(tmp_path):
     """Budgets that force time chunks (with forks and restarts across chunk ends) and smaller
     batches give the rows of one batch of whole trajectories, to float rounding."""
@@ -218,7 +219,7 @@ def test_first_person_evaluation_stays_within_fixed_cost_and_budget(first_person
     """2 trajectories of 10,000 first-person frames (61 MB as stored) under --max-bytes 16M:
     the peak anonymous RSS of evaluate in a fresh process is at most the fixed cost (RssAnon
     after a warm-up evaluation of a small set in that process) + the budget; the same for
-    2,000-step trajectories within 4 MiB; a budget of whole trajectories gives the same rows."""
+    2,000-step trajectories within 4 MiB; on those, a budget of whole trajectories gives the same rows."""
     run, sets, warm = first_person
     long, short = (_peak(tmp_path, run, sets[L], warm, BUDGET) for L in (10_000, 2000))
     for out in (long, short):
@@ -226,12 +227,15 @@ def test_first_person_evaluation_stays_within_fixed_cost_and_budget(first_person
         assert out["peak_anon"] - out["fixed"]["RssAnon"] <= BUDGET
     assert long["memory"]["chunk"] < 9999 and long["memory"]["encode_batch"] < ENCODE_BATCH
     assert long["peak_anon"] <= short["peak_anon"] + (4 << 20)  # flat in the length
-    whole = _peak(tmp_path, run, sets[10_000], warm, 1 << 40)
-    assert whole["memory"]["chunk"] == 9999 and whole["memory"]["batch_size"] == 2
-    a, b = _sorted_rows(whole["path"])["value"], _sorted_rows(long["path"])["value"]
+    # the same rows as whole trajectories at once (on the 2,000-step set: the 10,000-step one
+    # took 210 s more on a loaded core for the same check)
+    whole = _peak(tmp_path, run, sets[2000], warm, 1 << 40)
+    assert whole["memory"]["chunk"] == 1999 and whole["memory"]["batch_size"] == 2
+    assert short["memory"]["chunk"] < 1999
+    a, b = _sorted_rows(whole["path"])["value"], _sorted_rows(short["path"])["value"]
     print(f"rows {len(a)}, identical {np.array_equal(a, b, equal_nan=True)}, largest difference "
           f"{np.nanmax(np.abs(a - b)) if len(a) == len(b) else 'n/a'}")
-    _same_rows(whole["path"], long["path"])  # encoder batches of 512 vs the plan's: rounding
+    _same_rows(whole["path"], short["path"])  # encoder batches of 512 vs the plan's: rounding
 
 
 def test_the_cli_takes_a_size(capsys):

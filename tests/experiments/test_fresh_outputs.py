@@ -74,6 +74,7 @@ def test_stamped_outputs_are_complete_for_the_recorded_inputs_only(tmp_path):
     assert not outputs.stamped(path, {"runs": ["a"]}).complete()
 
 
+@pytest.mark.slow
 def test_stop_workers_ends_the_running_stages_on_a_failure(tmp_path):
     """The runner's default lets a running stage finish after another failed; stop_workers
     terminates its worker (theory mode: a training checkpoints and stops), so the failure

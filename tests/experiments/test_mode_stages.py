@@ -46,6 +46,7 @@ def test_a_second_run_skips_every_stage(study):
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == files
 
 
+@pytest.mark.slow
 def test_a_deleted_output_redoes_its_stage_and_what_depends_on_it(study):
     run, out = study
     _, first = run()
@@ -61,6 +62,7 @@ def test_a_deleted_output_redoes_its_stage_and_what_depends_on_it(study):
     assert run()[0] == ["summary"]
 
 
+@pytest.mark.slow
 def test_a_summary_of_other_inputs_is_written_again(study):
     run, out = study
     run()

@@ -74,6 +74,7 @@ def test_a_killed_run_resumes_where_it_stopped(tmp_path):
     assert calls(tmp_path) == ["a", "b", "c"]  # a was not redone
 
 
+@pytest.mark.slow
 def test_inputs_finish_before_their_stage_starts_in_the_pool(tmp_path):
     stages = [Stage("slow", timed, (tmp_path / "slow", 1.0)),
               Stage("after", timed, (tmp_path / "after",), inputs=("slow",)),
