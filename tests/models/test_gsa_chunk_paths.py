@@ -29,14 +29,14 @@ def _gates_with_span(span: float, T=64, C=16):
 
 def test_auto_takes_the_exact_path_only_past_the_span_limit():
     limit = span_limit(torch.float32)
-    assert 44 < limit < 44.5 and 354 < span_limit(torch.float64) < 355
+    assert 88 < limit < 89 and 709 < span_limit(torch.float64) < 710
     for span, want in ((limit - 1, "factorised"), (limit + 1, "exact")):
         q, k, v, s, g, h0 = _gates_with_span(span)
         x = chunk_inputs(q, k, v, s, g, None, h0, 16)
         assert pick_path(x) == want, span
 
 
-@pytest.mark.parametrize("span", [1.0, 43.0])
+@pytest.mark.parametrize("span", [1.0, 43.0, 87.0])
 def test_factorised_fp32_is_as_accurate_as_exact_up_to_the_limit(span):
     """fp32 against the fp64 naive reference: at the largest span the factorised path takes,
     outputs, states and gradients are as close as the exact path's (relative error < 1e-4)."""

@@ -15,12 +15,17 @@ GLA/GSA kernels at the sub-chunk level; on the CPU it keeps all the work in batc
 and a few elementwise passes over [.., C, M] tensors, with the backward written out
 (``_Factorised``).
 
-The split is exact in real arithmetic but needs exp(-b_j) to stay finite: it is used when
-every chunk's total decay -b_end is at most half the exponent range of the accumulation dtype
-(44 in fp32, 354 in fp64; so exp(-b) and the products it enters stay far from overflow and
-exp(b) from underflow), otherwise the whole call takes the exact pair-weight path
-(``chunk_exact.py``), which never forms exp(-b). At the layer's gate scale (logsigmoid / 8)
-a chunk of 64 tokens decays by 44 only if its gates average below -0.69 per token.
+The split is exact in real arithmetic but needs exp(-b_j) to stay finite. Both factors are
+taken relative to a fixed point m below the chunk start, half the exponent range down (m = -44
+in fp32, -354 in fp64): exp(b_t - m) and exp(m - b_j) s_j lie within exp(+-|m|) for a chunk
+that decays by D = -b_end <= 2|m| (the state terms are rescaled by exp(m)). A fixed m keeps
+every output independent of later tokens, bit for bit (a per-chunk m would not). The path is
+used when every chunk decays by at most the exponent range of the accumulation dtype (88 in
+fp32, 709 in fp64), otherwise the whole call takes the exact
+pair-weight path (``chunk_exact.py``), which never forms exp(-b). Offsetting at the chunk start
+instead (exp(b_t) and exp(-b_j)) allowed only D <= 44 in fp32, and trained models passed that:
+the maze demo's model reached D = 47-68 after 1000 steps and every call fell back to the
+exact path, 1.7x slower.
 """
 
 from __future__ import annotations
@@ -37,8 +42,9 @@ PATHS = ("auto", "factorised", "exact")
 
 
 def span_limit(dtype: torch.dtype) -> float:
-    """Largest within-chunk decay -b_end the factorised path takes: half of log(max float)."""
-    return 0.5 * math.log(torch.finfo(dtype).max)
+    """Largest within-chunk decay -b_end the factorised path takes: log(max float), so that its
+    factors exp(+-(b - b_end / 2)) stay within half the exponent range."""
+    return math.log(torch.finfo(dtype).max)
 
 
 class _Factorised(torch.autograd.Function):
@@ -69,36 +75,40 @@ class _Factorised(torch.autograd.Function):
         B, H, K, M = hk0.shape
         n, C, V = v.shape
         causal = torch.ones(C, C, dtype=b.dtype, device=b.device).tril_()
-        e = b.exp()  # chunk start -> t, <= 1
-        r = torch.exp(-b).mul_(s)  # write at j relative to the chunk start, >= s
-        e_end = e[:, -1]  # [n, M], the chunk's decay
-        w = r * e_end.unsqueeze(1)  # write at j as seen at the chunk end, <= s
+        m = -0.5 * span_limit(b.dtype)  # the reference point: a constant, so causal
+        me = math.exp(m)
+        e = (b - m).exp_()  # reference -> t, within exp(+-|m|) for a decay D <= 2|m|
+        r = torch.exp(m - b).mul_(s)  # write at j relative to the reference
+        w = r * e[:, -1:]  # write at j as seen at the chunk end, <= s
+        e_end = e[:, -1] * me  # [n, M], the chunk's decay exp(b_end)
         hk, hk_final = scan_forward(hk0, e_end.view(B, H, -1, 1, M),
                                     (k.mT @ w).view(B, H, -1, K, M))
         hv, hv_final = scan_forward(hv0, e_end.view(B, H, -1, M, 1),
                                     (w.mT @ v).view(B, H, -1, M, V))
         hk, hv = hk.view(n, K, M), hv.view(n, M, V)
         qk = (q @ k.mT).mul_(causal)
-        z = torch.baddbmm(q @ hk, qk, r)  # pass 1 before the decay to t
+        z = torch.baddbmm((q @ hk).mul_(me), qk, r)  # pass 1 before the decay to t
         qv = (z * e).softmax(dim=-1)
         p = qv * e
         attn = (p @ r.mT).mul_(causal)
-        o = torch.baddbmm(p @ hv, attn, v)
+        o = torch.baddbmm((p * me) @ hv, attn, v)
         ctx.save_for_backward(q, k, v, e, r, w, hk, hv, qk, z, qv, attn)
+        ctx.me = me
         ctx.state_shape = (B, H, K, M)
         return o, hk_final, hv_final
 
     @staticmethod
     def _backward(ctx, d_o, d_hk_final, d_hv_final):
         q, k, v, e, r, w, hk, hv, qk, z, qv, attn = ctx.saved_tensors
+        me = ctx.me
         n, C, M = e.shape
         causal = torch.ones(C, C, dtype=e.dtype, device=e.device).tril_()
         d_o = torch.zeros_like(v) if d_o is None else d_o.contiguous()
         p = qv * e
-        # pass 2: o = p @ hv + attn @ v, attn = tril(p @ r^T)
+        # pass 2: o = (p * me) @ hv + attn @ v, attn = tril(p @ r^T)
         d_attn = (d_o @ v.mT).mul_(causal)
-        d_p = torch.baddbmm(d_o @ hv.mT, d_attn, r)
-        d_hv = p.mT @ d_o
+        d_p = torch.baddbmm((d_o @ hv.mT).mul_(me), d_attn, r)
+        d_hv = (p * me).mT @ d_o
         d_v = attn.mT @ d_o
         d_r = d_attn.mT @ p
         # softmax and the decays: p = qv * e, qv = softmax(z * e)
@@ -107,15 +117,16 @@ class _Factorised(torch.autograd.Function):
         d_ok = qv * (d_ok - (d_ok * qv).sum(dim=-1, keepdim=True))
         d_e.addcmul_(d_ok, z)
         d_z = d_ok.mul_(e)
-        # pass 1: z = q @ hk + qk @ r, qk = tril(q k^T)
+        # pass 1: z = (q @ hk) * me + qk @ r, qk = tril(q k^T)
         d_qk = (d_z @ r.mT).mul_(causal)
         d_r.baddbmm_(qk.mT, d_z)
-        d_q = torch.baddbmm(d_z @ hk.mT, d_qk, k)
-        d_hk = q.mT @ d_z
+        d_zs = d_z * me
+        d_q = torch.baddbmm(d_zs @ hk.mT, d_qk, k)
+        d_hk = q.mT @ d_zs
         d_k = d_qk.mT @ q
         # the scans over chunk states, and the writes w that feed them
         B, H, K, M = ctx.state_shape
-        e_end = e[:, -1]
+        e_end = e[:, -1] * me
         d_hk0, d_ak, d_hk_writes = scan_backward(
             e_end.view(B, H, -1, 1, M), hk.view(B, H, -1, K, M), d_hk.view(B, H, -1, K, M),
             d_hk_final)
@@ -126,9 +137,10 @@ class _Factorised(torch.autograd.Function):
         d_k.baddbmm_(w, d_hk_writes.mT)  # hk_writes = k^T @ w
         d_v.baddbmm_(w, d_hv_writes)  # hv_writes = w^T @ v
         d_w = torch.baddbmm(k @ d_hk_writes, v, d_hv_writes.mT)
-        d_r.addcmul_(d_w, e_end.unsqueeze(1))  # w = r * e_end
-        d_e[:, -1] += (d_w * r).sum(dim=1) + d_ak.reshape(n, M) + d_av.reshape(n, M)
-        d_b = d_e.mul_(e).sub_(d_r * r)  # e = exp(b), r = exp(-b) * s
+        d_r.addcmul_(d_w, e[:, -1:])  # w = r * e[:, -1]
+        # e_end = e[:, -1] * me
+        d_e[:, -1] += (d_w * r).sum(dim=1) + (d_ak.reshape(n, M) + d_av.reshape(n, M)) * me
+        d_b = d_e.mul_(e).sub_(d_r * r)  # e = exp(b - m), r = exp(m - b) * s, m constant
         d_s = d_r.div_(e)
         return d_q, d_k, d_v, d_s, d_b, d_hk0, d_hv0
 
