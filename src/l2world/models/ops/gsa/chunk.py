@@ -43,7 +43,7 @@ PATHS = ("auto", "factorised", "exact")
 
 def span_limit(dtype: torch.dtype) -> float:
     """Largest within-chunk decay -b_end the factorised path takes: log(max float), so that its
-    factors exp(+-(b - b_end / 2)) stay within half the exponent range."""
+    factors exp(b - m) and exp(m - b), m = -log(max float) / 2, stay within half of it."""
     return math.log(torch.finfo(dtype).max)
 
 
