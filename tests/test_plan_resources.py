@@ -84,6 +84,7 @@ def _tiny_sets(out: Path) -> dict[str, Path]:
                                 progress=False) for k, n in {**names, **evals}.items()}
 
 
+@pytest.mark.slow
 def test_tiny_plan_frames_and_disk_match_its_data(tmp_path):
     roots = _tiny_sets(tmp_path)
     stages = {s.name: s for s in pr.plan_stages("tiny", timing=False)[0]}

@@ -87,6 +87,7 @@ def test_bench_model_inference_state_is_flat_and_kv_cache_grows(tiny_model_bench
     assert result["memory"] == []
 
 
+@pytest.mark.slow
 def test_kv_cache_steps_equal_the_full_causal_forward():
     """The baseline is a real transformer: decoding from a prefilled cache gives the outputs of
     one causal pass over the whole sequence."""

@@ -4,6 +4,7 @@ from helpers import tiny_dataset
 from l2world.bench.stage2 import bench_stage2
 
 
+@pytest.mark.slow
 def test_stage2_reads_the_trainers_log(tmp_path):
     data = tiny_dataset(tmp_path)
     out = bench_stage2(str(data), ("cartpole", "tiny"), steps=4, workers=(0, 1),

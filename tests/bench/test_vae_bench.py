@@ -3,6 +3,7 @@ import pytest
 from l2world.bench.vae import VARIANTS, bench_vae
 
 
+@pytest.mark.slow
 def test_bench_vae_reports_every_variant_and_consistent_ratios():
     out = bench_vae(presets=("tiny",), batch=2, rounds=1, reps=1)
     res = out["presets"]["tiny"]

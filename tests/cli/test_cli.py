@@ -47,6 +47,7 @@ def world(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_pipeline_commands(world, capsys):
     """evaluate writes a results file; report's table is computed from it (T=1 cell: the mean
     over envs of each env's mean t=1 mse)."""

@@ -19,6 +19,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert len(err) == 1 and "no such results file" in err[0]
 
 
+@pytest.mark.slow
 def test_a_bug_is_not_reported_as_bad_input(monkeypatch, tmp_path):
     import l2world.report.report as rep
 
@@ -35,6 +36,7 @@ def test_a_bug_is_not_reported_as_bad_input(monkeypatch, tmp_path):
     assert code.returncode == 1 and "ZeroDivisionError" in code.stderr, code.stderr
 
 
+@pytest.mark.slow
 def test_partial_results_of_a_killed_evaluation_are_not_read(tmp_path, capsys):
     data = tiny_dataset(tmp_path)
     run = train(tiny_config(max_steps=2), data, tmp_path / "run", progress=False)

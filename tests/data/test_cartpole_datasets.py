@@ -57,6 +57,7 @@ def test_successor_states_follow_the_dynamics(tmp_path):
         np.testing.assert_allclose(nxt[0], w["obs"][i + 1], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_deterministic_whatever_the_worker_count(tmp_path):
     a = _gen(tmp_path / "a", workers=1)
     b = _gen(tmp_path / "b", workers=2)
@@ -65,6 +66,7 @@ def test_deterministic_whatever_the_worker_count(tmp_path):
     assert _bytes(a) != _bytes(c)
 
 
+@pytest.mark.slow
 def test_resume_keeps_finished_shards_and_redoes_partial(tmp_path):
     full = _gen(tmp_path / "full")
     root = _gen(tmp_path / "killed")
@@ -126,6 +128,7 @@ def test_corrupt_truncated_and_nan_shards_are_named(tmp_path):
         verify_dataset(root2, progress=False)
 
 
+@pytest.mark.slow
 def test_same_trajectories_whatever_the_shard_size(tmp_path):
     a = ShardedDataset(_gen(tmp_path / "a", shard_traj=16))
     b = ShardedDataset(_gen(tmp_path / "b", shard_traj=5))

@@ -60,6 +60,7 @@ def test_opening_20k_shards_maps_nothing_until_read(many):
     assert _maps(many) == 1  # only the shard that was read
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs /proc (Linux)")
 def test_open_maps_stay_bounded(many):
     import gc

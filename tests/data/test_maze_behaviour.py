@@ -39,6 +39,7 @@ def test_goto_is_deterministic_and_walks_to_random_cells():
     assert not np.array_equal(tour["action"], a["action"])
 
 
+@pytest.mark.slow
 def test_goto_sees_more_of_a_small_maze_than_the_tour():
     """Measured (9 x 9, 16 trajectories x 600 steps, 4 seeds): goto reaches 92-96 % of the free
     cells against the tour's 82-86 %, and 35-37 % of its targets at t >= 101 are new views

@@ -103,6 +103,7 @@ def test_stored_trajectory_follows_dynamics_and_view():
     assert len(np.unique(pose[:, :2], axis=0)) > 5  # it moves
 
 
+@pytest.mark.slow
 def test_dataset_bytes_do_not_depend_on_shards_and_resume(tmp_path):
     a = generate_topdown(NAME, tmp_path / "a", progress=False)
     b = generate_topdown(NAME, tmp_path / "b", progress=False, shard_frames=60, workers=2)
@@ -168,6 +169,7 @@ def test_cli_window(tmp_path):
     assert ShardedDataset(tmp_path / "c").manifest["spec"]["obs_shape"] == [27]
 
 
+@pytest.mark.slow
 def test_homogeneous_eval_set_differs_only_in_topology(tmp_path):
     import json
 

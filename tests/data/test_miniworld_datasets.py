@@ -44,6 +44,7 @@ def test_same_bytes_twice_and_for_any_shard_size(tmp_path):
                                                                          x["frames"][3])
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_to_the_same_bytes(tmp_path):
     ref = json.loads((generate_miniworld(NAME, tmp_path / "ref", shard_frames=32,
                                          progress=False) / "manifest.json").read_text())

@@ -28,6 +28,7 @@ def test_task_ids_are_stable_and_bad_tasks_are_refused():
         MiniWorldTask("maze3x3", -1)
 
 
+@pytest.mark.slow
 def test_a_task_renders_the_same_whatever_was_reset_before():
     a = open_task(MiniWorldTask("fourrooms", 11), 32)[1].copy()
     open_task(MiniWorldTask("fourrooms", 12), 32)
@@ -75,6 +76,7 @@ def _success(variants, seeds, n):
     return reached / (reached + failed)
 
 
+@pytest.mark.slow
 def test_the_noise_free_oracle_reaches_its_goals():
     # a goal is failed after 3x its planned path's forward steps + 60; measured: 98 % of 264
     # goals reached over every variant (the slow test); the misses are stalls at objects

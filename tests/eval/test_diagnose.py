@@ -98,6 +98,7 @@ def test_shuffle_scores_many_windows_and_the_first_is_the_prefix(setup, tmp_path
     assert r1["rows"][0]["intact"]["seen"]["mean"] == pytest.approx(stream.mean(), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_shuffle_nothing_loses_exactly_nothing_and_half_loses_something(setup, tmp_path):
     cfg = ShuffleConfig(fractions=(0.0, 0.5), contexts=(10, 100, 5000), batch_size=8)
     r = _read(diagnose_shuffle(setup["run"], setup["seen"], tmp_path, cfg))
@@ -264,6 +265,7 @@ def test_a_model_without_memory_is_refused_by_name(setup, tmp_path, monkeypatch)
         diagnose_memory(setup["run"], setup["seen"], tmp_path, MemoryConfig(include_seen=True))
 
 
+@pytest.mark.slow
 def test_silhouette_separates_separated_clusters_and_not_mixed_ones():
     rng = np.random.default_rng(0)
     labels = np.repeat(np.arange(4), 30).astype(str)
@@ -324,6 +326,7 @@ def test_checkpoints_are_the_snapshots_and_the_final_save(setup, tmp_path):
 
 # ------------------------------------------------------------------------------------- bme
 
+@pytest.mark.slow
 def test_bme_matches_the_simulator_search(setup, tmp_path):
     from l2world.data.format import ShardedDataset
     from l2world.data.generate import load_env_table

@@ -12,6 +12,7 @@ from l2world.eval.results import ResultsError
 from l2world.train.trainer import train
 
 
+@pytest.mark.slow
 def test_two_runs_named_run_in_one_results_dir(tmp_path, capsys):
     data = tiny_dataset(tmp_path)
     ev = tiny_dataset(tmp_path, "eval-seen-4envs", scale=1 / 256)

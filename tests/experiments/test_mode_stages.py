@@ -35,6 +35,7 @@ def study(tmp_path, monkeypatch):
     return run, tmp_path
 
 
+@pytest.mark.slow
 def test_a_second_run_skips_every_stage(study):
     run, out = study
     calls, first = run()

@@ -86,6 +86,7 @@ def test_inputs_finish_before_their_stage_starts_in_the_pool(tmp_path):
     assert t["free"][0] < t["slow"][1]  # independent: it did not wait for slow
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_a_failed_stage_is_one_line_with_its_name(tmp_path, jobs):
     lines = []

@@ -135,6 +135,7 @@ def test_a_model_refuses_data_it_cannot_use(tmp_path):
         get_model("nope")
 
 
+@pytest.mark.slow
 def test_fine_tune_with_another_vae_swapped_in(tmp_path):
     """The transfer recipe: a model trained on one VAE's latents initialises a model on another
     VAE's latents; the transition weights are copied, the new VAE is kept."""

@@ -38,6 +38,7 @@ def test_kl_terms_are_zero_when_prior_and_posterior_agree():
     assert torch.count_nonzero(post.grad) == 0
 
 
+@pytest.mark.slow
 def test_kl_balance_matches_torch_and_splits_gradients():
     p, q = torch.randn(5, 3, 4, requires_grad=True), torch.randn(5, 3, 4, requires_grad=True)
     ref = torch.distributions.kl_divergence(torch.distributions.Categorical(logits=p),

@@ -114,6 +114,7 @@ def test_the_carried_window_continues_the_stream():
         torch.testing.assert_close(a, b.to(a.dtype))
 
 
+@pytest.mark.slow
 def test_diffusion_loss_falls_on_a_toy_set():
     """A deterministic toy dynamic (o_{t+1} = 0.9 o_t + action offset): 150 Adam steps lower
     the held-out DDPM loss (fixed diffusion steps and noise) well below its start."""

@@ -49,6 +49,7 @@ def test_the_toy_registers_itself_when_imported(toy, capsys):
     assert "toy" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, recipe, window", _cases())
 def test_a_model_added_in_one_file_passes_the_contract(name, recipe, window, toy, tmp_path):
     check_contract(name, recipe, window, tmp_path)

@@ -123,6 +123,7 @@ def test_the_commands_rebuild_the_runs_and_evaluations_configs(image_runs):
         assert api == {}  # every changed setting has its flag
 
 
+@pytest.mark.slow
 def test_the_train_command_of_a_raw_run_rebuilds_its_config(tmp_path):
     cfg = tiny_config("l2world-raw", ("cartpole", "tiny"), max_steps=1, lr=3e-4, grad_clip=0.5)
     run = train(cfg, tiny_dataset(tmp_path), tmp_path / "raw", progress=False)

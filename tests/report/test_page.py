@@ -51,6 +51,7 @@ def _sections(page: str) -> list[str]:
     return re.findall(r"<h2[^>]*>(.*?)</h2>", page)
 
 
+@pytest.mark.slow
 def test_the_demo_page_opens_with_the_findings_then_the_figure_and_folds_the_files(
         demo_results, tmp_path):
     page = report([demo_results], tmp_path / "report").with_suffix(".html").read_text()
@@ -100,6 +101,7 @@ def _overlap(a, b) -> bool:
     return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("roles", [ROLES, None])
 def test_panel_titles_and_the_legend_do_not_overlap(demo_results, tmp_path, monkeypatch,
                                                     roles):

@@ -124,6 +124,7 @@ def test_strips_refuse_models_without_frames_and_impossible_t(image_runs, raw_ru
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.slow
 def test_strips_of_a_top_down_raw_set_draw_the_window_cells(tmp_path):
     _, ev, run = tiny_topdown_raw(tmp_path)
     info = json.loads(strips([run], ev, tmp_path / "s", StripsConfig(t=(1, 10), k=3, n=2,

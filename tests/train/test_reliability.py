@@ -75,6 +75,7 @@ def test_flags_of_another_family_are_refused(argv, flag, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_python_m_l2world_and_train_help_lists_the_models():
     from l2world.models.base import model_names
     r = subprocess.run([sys.executable, "-m", "l2world", "train", "--help"], capture_output=True,
