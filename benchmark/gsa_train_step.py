@@ -17,7 +17,7 @@ import torch
 import l2world.models.ops.gsa as gsa_ops
 from l2world.data.maze_topdown import topdown_spec
 from l2world.models.ops.gsa.chunk import gsa_chunk_path
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.runs import build_model
 from l2world.train.trainer import accumulate
 

@@ -24,7 +24,7 @@ from l2world.bench.run import machine
 from l2world.data.maze import generate_maze
 from l2world.data.maze_sets import custom_name
 from l2world.data.maze_topdown import generate_topdown, topdown_spec
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.runs import build_model
 from l2world.train.trainer import accumulate
 

@@ -3,7 +3,7 @@
 from pathlib import Path
 
 from l2world.data.generate import generate_cartpole
-from l2world.train.config import RunConfig, build_run_config
+from l2world.run_config import RunConfig, build_run_config
 
 
 def tiny_dataset(root: Path, name: str = "4-envs", scale: float = 1 / 4000) -> Path:

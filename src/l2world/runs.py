@@ -22,9 +22,8 @@ from l2world.data.format import read_json
 from l2world.data.spec import DataSpec, env_table_of
 from l2world.errors import L2WorldError
 from l2world.models.base import WorldModel, get_model
-# the run config's dataclasses live with the training presets (train.config); reading them
-# needs no training code
-from l2world.train.config import RunConfig, run_config_from_dict
+# the run config's dataclasses and presets (run_config) sit below training and evaluation
+from l2world.run_config import RunConfig, run_config_from_dict
 
 
 class RunError(L2WorldError):

@@ -7,7 +7,7 @@ from l2world.bench.model import bench_model_from_args
 from l2world.bench.world_models import bench_world_models, family_spec, parameter_count
 from l2world.cli import parser
 from l2world.config import ConfigError
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.runs import build_model
 
 

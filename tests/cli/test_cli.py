@@ -124,7 +124,7 @@ def test_help_lists_the_real_options_of_each_subcommand(cmd, capsys):
         from l2world.data.maze import SETS as MAZE_SETS
         assert all(name in text for name in [*SETS, *MAZE_SETS])
     if cmd == "train":
-        from l2world.train.config import PRESETS
+        from l2world.run_config import PRESETS
         assert all(name in text for name in PRESETS)
 
 

@@ -13,7 +13,7 @@ from l2world.data.writer import DatasetWriter
 from l2world.eval.aggregate import error_vs_context
 from l2world.eval.evaluate import evaluate
 from l2world.eval.results import read_results
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.train.trainer import train
 
 T = 40  # steps per trajectory

@@ -11,7 +11,7 @@ import pytest
 
 from l2world.config import ConfigError
 from l2world.models import base
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from test_contract import check_contract, contract_cases
 
 

@@ -28,7 +28,7 @@ class ToyWorldModel(CodecWorldModel):
     vectors or VAE latents (CodecWorldModel: inputs, metrics and feedback as L2World's)."""
 
     Config = ToyConfig
-    # sizes at each preset it supports (train/config.py adds the data and optimizer keys)
+    # sizes at each preset it supports (run_config.py adds the data and optimizer keys)
     presets = {"cartpole": {}, "tiny": {"hidden": 8}, "maze-tiny": {"hidden": 8}}
     default_preset = "cartpole"
 

@@ -13,7 +13,7 @@ import pytest
 
 from l2world.config import ConfigError
 from l2world.models.base import get_model, model_names
-from l2world.train.config import (PRESETS, SECTIONS, build_run_config, preset_names,
+from l2world.run_config import (PRESETS, SECTIONS, build_run_config, preset_names,
                                   run_config_from_dict)
 
 RESOLVED = json.loads((Path(__file__).parent / "fixtures/resolved_configs.json").read_text())

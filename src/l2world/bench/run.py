@@ -67,7 +67,7 @@ def bench_train(presets=("cartpole",), steps: int = 20, compile_modes=(False, Tr
     import torch
 
     from l2world.data.spec import cartpole_spec
-    from l2world.train.config import build_run_config
+    from l2world.run_config import build_run_config
     from l2world.runs import build_model
     from l2world.train.trainer import accumulate
     cfg = build_run_config("l2world-raw", presets)

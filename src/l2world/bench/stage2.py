@@ -15,7 +15,7 @@ from pathlib import Path
 from l2world.data.format import ShardedDataset
 from l2world.data.spec import spec_of
 from l2world.models.base import default_model_for
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.train.trainer import train
 
 

@@ -21,7 +21,7 @@ from l2world.config import ConfigError
 from l2world.data.spec import DataSpec, cartpole_spec
 from l2world.models.base import baseline_names
 from l2world.models.vae import VAEConfig
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.runs import build_model
 from l2world.train.trainer import accumulate
 

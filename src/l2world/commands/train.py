@@ -1,4 +1,4 @@
-"""``l2world train``: one world model on one dataset (docs/model.md, train/config.py)."""
+"""``l2world train``: one world model on one dataset (docs/model.md, run_config.py)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def train_config(a):
     from l2world.data.format import ShardedDataset
     from l2world.data.spec import spec_of
     from l2world.models.base import default_model_for, get_model
-    from l2world.train.config import build_run_config
+    from l2world.run_config import build_run_config
     model = a.model or default_model_for(spec_of(ShardedDataset(a.dataset).manifest,
                                                  f"{a.dataset}/manifest.json"))
     overrides = list(a.set)
@@ -36,7 +36,7 @@ def run(a) -> None:
 
 
 def add_parser(sub) -> None:
-    from l2world.train.config import PRESETS
+    from l2world.run_config import PRESETS
     t = sub.add_parser("train", help="train a world model on a dataset")
     t.add_argument("--dataset", required=True, metavar="DIR")
     t.add_argument("--out", required=True, metavar="RUN",
@@ -50,7 +50,7 @@ def add_parser(sub) -> None:
                    "cartpole or maze-paper)")
     t.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="override config fields: section.key or a bare key (sections data, "
-                   "model, optim, runtime; see train/config.py)")
+                   "model, optim, runtime; see run_config.py)")
     t.add_argument("--max-steps", type=int, help="optimizer steps budget")
     t.add_argument("--epochs", type=float, help="epochs budget (if max_steps is 0)")
     t.add_argument("--threads", type=int, help="torch threads")

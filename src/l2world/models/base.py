@@ -51,7 +51,7 @@ class WorldModel(nn.Module):
     name: ClassVar[str] = ""
     Config: ClassVar[type]
     # {preset name: {Config field: value}}: the model's sizes at each preset that it supports
-    # (train/config.py holds the data, optim and runtime keys of the shared presets); a preset
+    # (run_config.py holds the data, optim and runtime keys of the shared presets); a preset
     # it does not list is refused for it
     presets: ClassVar[dict[str, dict]] = {}
     default_preset: ClassVar[str] = ""  # the preset used without --preset (paper scale)

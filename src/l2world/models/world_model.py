@@ -87,7 +87,7 @@ class LatentDecoder(nn.Module):
         return h + self.mlp(self.norm(h))
 
 
-# D, L, d, l_M at each preset (train/config.py: its data, optim and runtime keys); cartpole is
+# D, L, d, l_M at each preset (run_config.py: its data, optim and runtime keys); cartpole is
 # the paper's cart-pole scale (the Config defaults), maze-paper its maze scale (appendix B.2)
 L2WORLD_SIZES: dict[str, dict] = {
     "cartpole": {},

@@ -92,7 +92,7 @@ def _set_value(v) -> str:
 def train_command(meta: dict, run: Path) -> str:
     """An ``l2world train`` command that builds this run's resolved config: the single preset
     closest to it, then ``--set`` of every value that differs from that preset."""
-    from l2world.train.config import build_run_config, preset_names
+    from l2world.run_config import build_run_config, preset_names
     cfg = meta["run"]
 
     def changes(preset):

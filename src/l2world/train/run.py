@@ -11,7 +11,7 @@ from l2world.data.format import read_json, write_json_atomic
 from l2world.data.spec import spec_of
 from l2world.models.base import WorldModel, get_model
 from l2world.runs import RunError, env_ids, manifest_digest, read_checkpoint_file, with_defaults
-from l2world.train.config import RUNTIME_KEYS, RunConfig
+from l2world.run_config import RUNTIME_KEYS, RunConfig
 
 
 def _flat(d: dict, prefix: str = "") -> dict:

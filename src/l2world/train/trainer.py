@@ -19,7 +19,7 @@ from l2world.data.spec import spec_of
 from l2world.models.base import WorldModel, get_model
 from l2world.models.sequence import detach_state
 from l2world.train import distributed as dist
-from l2world.train.config import OptimConfig, RunConfig
+from l2world.run_config import OptimConfig, RunConfig
 from l2world.data.batches import to_tensors
 from l2world.train.data import BatchLoader
 from l2world import locks

@@ -133,7 +133,7 @@ def subset(src: Path, frac: float, out: Path) -> Path:
 
 
 def _run_config(cfg: TransferConfig, maze_meta: dict, init_from: str, traj_len: int):
-    from l2world.train.config import run_config_from_dict
+    from l2world.run_config import run_config_from_dict
     rc = run_config_from_dict(maze_meta["run"])
     seq = rc.data.seq_len if 0 < rc.data.seq_len <= traj_len else 0
     seg = rc.data.segment_len if rc.data.segment_len < (seq or traj_len) else 0
