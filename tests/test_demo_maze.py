@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import re
 from pathlib import Path
 
@@ -97,6 +98,20 @@ def test_demo_maze_tiny_end_to_end(tmp_path, capsys):
     assert "| evaluation set | seen-few | the few set's mazes |" in md
     assert "| unseen | custom-" in md and "| dreamer-many |" in md  # sets by role, runs by name
     assert "done; report:" in capsys.readouterr().out
+    # run again: every stage is complete, the report included; a newer results file redoes
+    # the report alone
+    built = (out / "report" / "report.html").stat().st_mtime_ns
+    main(["demo", "maze", "--plan", "tiny", "--out", str(out), "--no-progress",
+          "--with-baselines"])
+    log = capsys.readouterr().out
+    assert "report: done" not in log and ", report" in log, log
+    assert (out / "report" / "report.html").stat().st_mtime_ns == built
+    later = built + 10**9
+    os.utime(next(res.glob("many__eval-unseen*.parquet")), ns=(later, later))
+    main(["demo", "maze", "--plan", "tiny", "--out", str(out), "--no-progress",
+          "--with-baselines"])
+    log = capsys.readouterr().out
+    assert "report: done" in log and "evaluate many on unseen: done" not in log, log
 
 
 def test_baseline_note_only_where_a_baseline_is():

@@ -26,7 +26,7 @@ from l2world.eval.evaluate import evaluate
 from l2world.experiments import outputs
 from l2world.experiments.runner import Output, Stage, run_stages
 from l2world.report.report import report
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.train.trainer import train
 
 TRAIN_SETS = ("1-env", "4-envs", "8k-envs-scope12")
@@ -109,8 +109,13 @@ def demo(out: str | Path = "demo-out", scale: float = 1 / 16, eval_scale: float 
                             inputs=(f"train {run}", *(f"data {d}" for d in sets)),
                             outputs=(Output(diag, functools.partial(_recorded,
                                                                     diag / "done.txt", key)),)))
+    sources = [res] + ([diag] if diagnostics else [])
+    # the report comes last, redone when a results or diagnostics file is newer than its page
+    stages.append(Stage("report", report, (sources, out / "report"),
+                        inputs=tuple(s.name for s in stages),
+                        outputs=(outputs.report(out / "report" / "report.html", sources),)))
     run_stages(stages, jobs=1, threads=None,
                log=lambda m: print(f"[demo] {m} ({time.perf_counter() - t0:.0f} s)"))
-    path = report([res] + ([diag] if diagnostics else []), out / "report")
+    path = out / "report" / "report.md"
     print(f"[demo] done in {time.perf_counter() - t0:.0f} s; report: {path}")
     return path

@@ -51,7 +51,7 @@ from l2world.experiments import outputs
 from l2world.experiments.runner import Stage, run_stages
 from l2world.report.report import report
 from l2world.report.strips import StripsConfig, strips
-from l2world.train.config import build_run_config
+from l2world.run_config import build_run_config
 from l2world.train.encode import encode_dataset
 from l2world.train.trainer import train
 from l2world.train.vae import train_vae
@@ -228,15 +228,25 @@ def demo_maze(out: str | Path = "demo-maze", plan: str = "cpu", scale: float = 1
             for k, (model, role, kw) in demo_runs(p, with_baselines).items()}
     res = out / "results"
     stages += _model_stages(p, runs, names, data, res, seed, threads, progress)
+    roles = {"plan": plan, "scale": scale, "view": p.view, "late": p.restart_from,
+             "runs": {k: k for k in runs if k in (*names, "plain")},
+             "ablation": list(p.ablation), "eval_sets": {e: n for e, n in evals.items()},
+             "note": NOT_SHOWN_NOTE if plan != "paper" else ""}
+    page = out / "report" / "report.html"
+    # the report comes last, redone when a results file is newer than its page
+    stages.append(Stage("report", _report_stage, (res, roles, out / "report"),
+                        inputs=tuple(s.name for s in stages),
+                        outputs=(outputs.report(page, [res]),), here=True))
     run_stages(stages, p.jobs if workers > 1 else 1, log, progress)
-    write_roles(res, {"plan": plan, "scale": scale, "view": p.view, "late": p.restart_from,
-                      "runs": {k: k for k in runs if k in (*names, "plain")},
-                      "ablation": list(p.ablation),
-                      "eval_sets": {e: n for e, n in evals.items()},
-                      "note": NOT_SHOWN_NOTE if plan != "paper" else ""})
-    md = report([res], out / "report")
-    log(f"done; report: {md.with_suffix('.html')} (and {md})")
-    return md.with_suffix(".html")
+    log(f"done; report: {page} (and {page.with_suffix('.md')})")
+    return page
+
+
+def _report_stage(res: Path, roles: dict, out: Path) -> Path:
+    """The findings' roles (which run is many, few, short ...) beside the results, then the
+    report over them."""
+    write_roles(res, roles)
+    return report([res], out)
 
 
 def _data_stages(p: MazeDemoPlan, names: dict, evals: dict, data: dict, out: Path, seed: int,

@@ -2,6 +2,7 @@
 names a failed stage in one line."""
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -112,7 +113,7 @@ def test_results_are_complete_at_the_runs_checkpoint_step(tmp_path):
     """An evaluation is complete when its .json is there for the run's current checkpoint
     and the dataset's name; a training when its checkpoint is at its total steps."""
     from l2world.eval.evaluate import results_path
-    from l2world.train.config import OptimConfig
+    from l2world.run_config import OptimConfig
     run, data, res = tmp_path / "runs" / "many", tmp_path / "set", tmp_path / "results"
     run.mkdir(parents=True), data.mkdir(), res.mkdir()
     (data / "manifest.json").write_text(json.dumps({"name": "eval-x",
@@ -145,3 +146,21 @@ def test_side_by_side_trainings_get_one_bar_over_their_logged_steps(tmp_path):
     bar.poll()
     assert bar.bar.n == 14  # capped at each run's max steps
     bar.close()
+
+
+def test_a_report_is_redone_only_when_a_source_file_is_newer(tmp_path):
+    res, page = tmp_path / "results", tmp_path / "report" / "page.html"
+    (res / "sub").mkdir(parents=True)
+    page.parent.mkdir()
+    (res / "sub" / "a.json").write_text("{}")
+
+    def stages():
+        return [Stage("report", write, (page,), outputs=(outputs.report(page, [res]),))]
+
+    run_stages(stages())
+    run_stages(stages())  # nothing newer than the page: kept
+    assert (tmp_path / "report" / "calls.txt").read_text().split() == ["page.html"]
+    later = page.stat().st_mtime_ns + 10**9  # a redone evaluation, deep in the folder
+    os.utime(res / "sub" / "a.json", ns=(later, later))
+    run_stages(stages())
+    assert (tmp_path / "report" / "calls.txt").read_text().split() == ["page.html"] * 2

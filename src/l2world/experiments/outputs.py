@@ -115,6 +115,18 @@ def newer(output: Output, marker: Path, inputs) -> Output:
                   and not older(marker, inputs))
 
 
+def report(page: Path, folders) -> Output:
+    """A report built from the files under ``folders`` (results, diagnostics): complete once
+    its ``page`` (the file the report writes last) is there and no file under them is newer,
+    so a redone evaluation makes the report again; checked when the stage's inputs finish."""
+    page, folders = Path(page), [Path(d) for d in folders]
+
+    def complete() -> bool:
+        files = (p for d in folders if d.is_dir() for p in d.rglob("*"))
+        return page.is_file() and not older(page, files)
+    return Output(page, complete)
+
+
 def stamp_path(path: Path) -> Path:
     """Where ``write_stamp`` records the inputs of the stage that wrote ``path``."""
     path = Path(path)
