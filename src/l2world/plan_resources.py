@@ -89,9 +89,20 @@ def figures() -> dict[str, Figure]:
         "gen_fp128_ratio": Figure(fp32.value / fp128.value, "x the 32 px time per frame",
                                   f"{BENCH_JSON}: generate.first-person-32 / -128.frames_per_s "
                                   f"({fp32.value:g} / {fp128.value:g}, one run)"),
-        "train_ref_s": Figure(4.21, "s/step (l2world-raw maze-raw-cpu, 16 x 1000, 1 thread)",
-                              "docs/benchmarks.md, GSA chunk form, 'The end-to-end step' "
-                              "(benchmark/gsa_train_step.py)"),
+        # CPU-seconds per step as the demo runs it: its trainings side by side, three
+        # processes on the two cores (one process alone: 1.51 s, benchmark/gsa_train_step.py)
+        "train_ref_s": Figure(1.79, "CPU-s/step (l2world-raw maze-raw-cpu, 16 x 1000, 1 "
+                              "thread, 3 processes on 2 cores)",
+                              "measured: train many of l2world demo maze --plan cpu, 400 steps "
+                              "in 1,184 s at 2/3 of a core: 1.97 CPU-s/step, over its 1.10x the "
+                              "FLOPs of this step (recall head), quiet 2-core CPU, 2026-12-22 "
+                              "(docs/results.md)"),
+        # evaluation of a top-down-raw set on the CPU: the model, the restarts, the ideal and
+        # recall learners and the recall tags (the learners are not FLOPs of the model)
+        "eval_raw": Figure(2_980, "evaluated frames per CPU-s (top-down raw, restarts "
+                           "included)", "measured: evaluate many on unseen of l2world demo maze "
+                           "--plan cpu, 175,840 frames in 88 s at 2/3 of a core, quiet 2-core "
+                           "CPU, 2026-12-22 (docs/results.md)"),
         "train_ref_flops": _bench("train.flops_per_step", "FLOP/step (the same step, counted "
                                   "by FlopCounterMode)"),
         "base_rss": _bench("rss_after_import_mib", "MiB (a process with torch and l2world)"),
@@ -391,8 +402,12 @@ def plan_stages(plan: str = "cpu", scale: float = 1.0, overrides=(), seed: int =
             st = Stage(f"evaluate {k} on {e}", "evaluate", "results", device, frames, b, b,
                        sources=["train_ref_s", "train_ref_flops", "results_frame",
                                 "results_file", "base_rss"])
-            if timing:
+            if timing and not gpu and p.view == "topdown-raw":
+                st.sources = ["eval_raw", "results_frame", "results_file", "base_rss"]
+                st.seconds = frames / fig["eval_raw"].value
+            elif timing:
                 st.seconds = frames * prof["flops_per_token"] / 3 / eff_train
+            if timing:
                 L = max(1, getattr(runs[k].model, "n_layers", 1))
                 act = 2 * prof["act_bytes_per_token"] / L * p.eval_batch * T
                 _memory(st, gpu, base, 4 * prof["params"] + act,
