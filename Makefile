@@ -1,7 +1,8 @@
 # Two entry points: `make demo` (the cart-pole ICL demo on the CPU) and `make test`.
 # Both create the environment in .venv if it is missing; torch and all dependencies are pinned
 # in constraints.txt (torch 2.13.0 CPU build); the fla extra (fla-core, pure Python) lets the
-# tests check our layout against fla's reference GSA on the CPU.
+# tests check our layout against fla's reference GSA on the CPU. --no-compile: Python compiles
+# what it imports on first use instead of pip compiling every file (ray, torch): ~50 s less.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -10,7 +11,7 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install -q -c constraints.txt -e '.[test,fla,miniworld]'
+	$(PY) -m pip install -q --no-compile -c constraints.txt -e '.[test,fla,miniworld]'
 	touch $(STAMP)
 
 install: $(STAMP)

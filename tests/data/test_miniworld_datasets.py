@@ -93,6 +93,7 @@ def test_names_and_bad_input(tmp_path, capsys):
     assert err == "l2world generate: error: --traj-len must be >= 2, got 1"
 
 
+@pytest.mark.slow  # ~3 s: a MiniWorld set through the CLI
 def test_cli_generates_a_set(tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["generate", "miniworld", "--envs", "2", "--traj-len", "8", "--frames", "16",

@@ -38,6 +38,7 @@ def test_a_task_renders_the_same_whatever_was_reset_before():
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
+@pytest.mark.slow  # ~6 s: three MiniWorld mazes rendered
 def test_layout_seeds_change_maze_floor_plans():
     plans = {tuple(np.round(RoomGraph(open_task(MiniWorldTask("maze3x3", s), 32)[0])
                             .nodes.ravel(), 3)) for s in range(4)}
