@@ -4,7 +4,8 @@
 # trajectories) and one model per rung of the ladder, each trained with the demo's preset and
 # budget and evaluated on unseen mazes with the horizon control (restart 1, 10, 100 steps back).
 # Usage: OUT=/work/exp bash benchmark/maze_memory.sh [RUNG ...] (default: every rung below but
-# recall-short, the long-vs-short pair's short side, which also generates the short set).
+# recall-short, the long-vs-short pair's short side, which also generates the short set, and the
+# data lever's base-goto and recall-goto, trained on a go-to-random-point set they generate).
 # STEPS sets every rung's budget (the demo's 400 by default; a GPU takes 10-50x more).
 # CORE=1 pins everything to that core (this 2-core machine: one run per core).
 set -euo pipefail
@@ -18,10 +19,15 @@ SET=custom-e256-n15-l1000-f256000
 cd "$OUT"
 [ -f data/many/manifest.json ] || $PIN $L2 generate maze --envs 256 --traj-len 1000 \
     --frames 256000 --maze-size 15 --view topdown-raw --window 5 --out data/many --workers 1
-needs_short=false; for r in "$@"; do [ "$r" = recall-short ] && needs_short=true; done
+needs_short=false; needs_goto=false
+for r in "$@"; do [ "$r" = recall-short ] && needs_short=true; [ "${r%-goto}" != "$r" ] && needs_goto=true; done
 $needs_short && { [ -f data/short/manifest.json ] || $PIN $L2 generate maze --envs 256 \
     --traj-len 100 --frames 256000 --maze-size 15 --view topdown-raw --window 5 --out data/short \
     --workers 1; }
+# the data lever: the same mazes and sizes, walked by go-to-random-point (Memory Maze's policy)
+$needs_goto && { [ -f data/many-goto/manifest.json ] || $PIN $L2 generate maze --envs 256 \
+    --traj-len 1000 --frames 256000 --maze-size 15 --view topdown-raw --window 5 \
+    --behaviour goto --out data/many-goto --workers 1; }
 [ -f data/unseen/manifest.json ] || $PIN $L2 generate maze --eval-unseen-of $SET \
     --view topdown-raw --window 5 --out data/unseen --workers 1
 
@@ -36,11 +42,14 @@ declare -A RUNGS=(
   [recall]="recall_head=true"                                    # today's GSA + the recall head
   [state]="n_slots=256"                                          # more state: 4x the GSA slots
   [recall-short]="recall_head=true batch_size=160"  # the same on the short set (100-step trajectories)
+  [base-goto]=""                                    # today's L2World on the go-to-random-point set
+  [recall-goto]="recall_head=true"                  # the recall head on it
 )
 order=(${@:-recall hybrid lookup nope transformer conv gates base})
 for rung in "${order[@]}"; do
   model=l2world-raw; [ "$rung" = transformer ] && model=transformer
   data=data/many; [ "$rung" = recall-short ] && data=data/short
+  [ "${rung%-goto}" != "$rung" ] && data=data/many-goto  # evaluated on the same unseen (tour) set
   run=runs/ladder-$rung-s$STEPS
   $PIN $L2 train --dataset $data --model $model --preset maze-raw-cpu --out $run \
     --no-progress --set max_steps=$STEPS ckpt_every=$KEEP keep_every=$KEEP threads=1 ${RUNGS[$rung]}
