@@ -14,8 +14,8 @@ from l2world.data.revisits import recall_lag, recall_tag
 from l2world.envs.maze.task import MazeSamplerConfig
 from l2world.envs.maze.textures import make_textures
 from l2world.envs.maze.topdown import FORWARD, RIGHT, TopDownView, window_cells
-from l2world.eval.references import (MEMORIES, ideal_errors, ideal_name, recall_errors,
-                                     reference_errors)
+from l2world.eval.references import (MEMORIES, frame_cells, frame_references, ideal_errors,
+                                     ideal_name, recall_errors, recall_name, reference_errors)
 from l2world.data.batches import gather
 
 TEX = make_textures(n=MazeSamplerConfig().n_textures, size=64)
@@ -121,6 +121,77 @@ def test_reference_errors_take_every_trajectory_apart():
     assert set(out) == {*(ideal_name(w) for w in MEMORIES), "mse_recall", "recall_lag"}
     assert all(v.shape == (2, len(obs) - 1) for v in out.values())
     np.testing.assert_array_equal(out["mse_ideal_all"][0], ideal_errors(obs, pose, 5, SCALE)[None])
+
+
+def test_frame_references_are_the_cell_references_in_pixel_units():
+    """Two laps drawn as 20 x 20 frames (4 px per cell): the frames' cells are the raw
+    window, their pixel MSE is the raw references' normalised MSE times the scale squared, and
+    an exact prediction scores the models' 100 dB."""
+    obs, action, pose = _two_laps()
+    frames = TopDownView(_ring_task(), TEX, window=5, cell_px=4).render(pose)[None]
+    np.testing.assert_allclose(frame_cells(frames, 5)[0], obs, atol=1e-7)
+    raw = reference_errors(obs[None], action[None], pose[None], 5, SCALE)
+    out = frame_references(frames, action[None], pose[None], 5)
+    for w in MEMORIES:
+        np.testing.assert_allclose(out[ideal_name(w, "pixel_mse")],
+                                   raw[ideal_name(w)] * RAW_SCALE ** 2, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(out[recall_name("pixel_mse")], raw["mse_recall"] * RAW_SCALE ** 2,
+                               rtol=1e-6, atol=1e-12)
+    np.testing.assert_array_equal(out["recall_lag"], raw["recall_lag"])
+    np.testing.assert_allclose(out["pixel_mse_copy_last"][0],
+                               ((obs[1:] - obs[:-1]) ** 2).mean(-1), rtol=1e-6, atol=1e-12)
+    exact = out["pixel_mse_ideal_all"] == 0
+    assert exact.sum() > 100 and (out["psnr_ideal_all"][exact] == 100).all()
+    lapped = out["psnr_ideal_all"][0, LAP + 10:] - out["psnr_ideal_w100"][0, LAP + 10:]
+    assert (lapped >= 0).all() and (lapped > 0).any()  # a lap ago: exact only with all memory
+    with pytest.raises(ValueError, match="not a 5 x 5-cell"):
+        frame_cells(frames[..., :19, :19, :], 5)
+    noisy = frames.copy()
+    noisy[0, 3, 0, 1, 0] ^= 1  # one pixel off its cell's colour
+    with pytest.raises(ValueError, match="not one flat colour per cell"):
+        frame_cells(noisy, 5)
+
+
+@pytest.mark.slow
+def test_evaluate_writes_the_references_of_a_top_down_frame_set(tmp_path):
+    """An image model on top-down frames: ``evaluate`` writes the pixel-MSE and PSNR
+    references and recall lags, and the report draws them on the PSNR panel and splits the
+    pixel MSE by recall tag."""
+    from helpers import tiny_config
+    from l2world.config import build
+    from l2world.data.maze_sets import eval_name
+    from l2world.eval.evaluate import evaluate
+    from l2world.eval.results import read_results
+    from l2world.report.report import report
+    from l2world.report.tables import recall_tag_section
+    from l2world.train.encode import encode_dataset
+    from l2world.train.trainer import train
+    from l2world.train.vae import train_vae
+    from l2world.train.vae_config import PRESETS, VAETrainConfig
+    name = custom_name(4, 40, 160, maze_size=7)
+    data = generate_topdown(name, tmp_path / "d", progress=False, view="topdown", window=8)
+    ev = generate_topdown(eval_name(name, "unseen"), tmp_path / "u", progress=False,
+                          view="topdown", window=8)
+    vae = train_vae(build(VAETrainConfig, PRESETS, ["tiny"], {"resolution": 32, "max_steps": 2}),
+                    data, tmp_path / "vae", progress=False)
+    latents = encode_dataset(vae, data, tmp_path / "z", progress=False)
+    run = train(tiny_config("l2world-image", ("maze-tiny",), max_steps=2, threads=1), latents,
+                tmp_path / "run", progress=False)
+    path = evaluate(run, ev, tmp_path / "res", progress=False, contexts=(10,), horizons=(1,))
+    res = read_results([path])
+    ds = ShardedDataset(ev)
+    b = gather(ds, np.arange(len(ds)), None, 0, ["frames", "action", "pose"])
+    ref = frame_references(b["frames"], b["action"], b["pose"], 8)
+    psnr = (res["metric"] == "psnr") & (res["k"] == 1)
+    for metric, v in ref.items():
+        sel = res["metric"] == metric
+        assert sel.sum() == psnr.sum() == v.size  # one row per target, beside the model's
+        order = np.lexsort((res["t"][sel], res["trajectory"][sel]))
+        np.testing.assert_allclose(res["value"][sel][order], v.ravel())
+    md = report([path], tmp_path / "rep").read_text()
+    assert "Reference: ideal, all memory (`psnr_ideal_all`)" in md
+    table = "\n".join(recall_tag_section(res, "psnr", t_min=1))
+    assert "(`pixel_mse`)" in table and "| eval-unseen-" in table
 
 
 @pytest.mark.slow

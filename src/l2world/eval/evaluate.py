@@ -155,7 +155,7 @@ def evaluate(run: str | Path, dataset: str | Path, out: str | Path,
                 "config": asdict(cfg), "memory": asdict(plan), "seconds": None}
         if ds.manifest.get("kind") == "cartpole":
             info.update(_cartpole_bme(ds, writer, run, cfg.bme_transitions))
-        if ds.manifest.get("config", {}).get("view") == "topdown-raw":
+        if ds.manifest.get("config", {}).get("view") in ("topdown-raw", "topdown"):
             info.update(_maze_references(ds, writer, spec, train_ids, plan.batch_size))
         writer.commit()
     except BaseException:
@@ -281,14 +281,20 @@ def _add_rows(writer: ResultsWriter, results, env, seen, idx) -> None:
 
 def _maze_references(ds, writer: ResultsWriter, spec, train_ids: set, batch_size: int) -> dict:
     """The top-down rung's reference learners and recall lag at every target, as k = 1 rows
-    beside the model's (``eval.references``: from the data alone, the same for every model)."""
-    from l2world.eval.references import reference_errors
+    beside the model's (``eval.references``: from the data alone, the same for every model):
+    in mse on raw sets, in pixel_mse and psnr on frame sets."""
+    from l2world.eval.references import frame_references, reference_errors
     window = int(ds.manifest["config"]["window"])
+    raw = ds.manifest["config"]["view"] == "topdown-raw"
     for a in range(0, len(ds), batch_size):
         idx = np.arange(a, min(a + batch_size, len(ds)))
-        b = gather(ds, idx, None, 0, ["obs", "action", "pose", "task_id"])
-        ref = reference_errors(b["obs"], b["action"], b["pose"], window, spec.obs_scale)
-        t = np.arange(b["obs"].shape[1] - 1) + 1
+        b = gather(ds, idx, None, 0, ["obs" if raw else "frames", "action", "pose", "task_id"])
+        try:
+            ref = (reference_errors(b["obs"], b["action"], b["pose"], window, spec.obs_scale)
+                   if raw else frame_references(b["frames"], b["action"], b["pose"], window))
+        except ValueError as e:
+            raise EvalError(f"evaluate {ds.root}: {e}") from e
+        t = np.arange(b["action"].shape[1] - 1) + 1
         grid = lambda v, shape: np.broadcast_to(v, shape).ravel()  # noqa: E731
         seen = np.isin(b["task_id"], list(train_ids))
         for metric, v in ref.items():

@@ -119,17 +119,23 @@ for _m in (
     Metric(name="mse_copy_last", reference_of="mse", legend="copy last frame", style=":",
            copy_last=True),
     Metric(name="mse@w1", reference_of="mse", legend="model at T=1", style="--"),
-    # reference learners from the data alone (eval.references, top-down raw maze sets)
-    Metric(name="mse_ideal_w1", reference_of="mse", legend="ideal learner, memory 1",
-           style=(0, (1, 1)), grey="0.65"),
-    Metric(name="mse_ideal_w10", reference_of="mse", legend="ideal, memory 10",
-           style=(0, (3, 1)), grey="0.5"),
-    Metric(name="mse_ideal_w100", reference_of="mse", legend="ideal, memory 100",
-           style=(0, (6, 2)), grey="0.35"),
-    Metric(name="mse_ideal_all", reference_of="mse", legend="ideal, all memory", style="-",
-           grey="0.2"),
-    Metric(name="mse_recall", reference_of="mse", legend="recall learner", style="-.",
-           grey="0.45"),
+    # the data's copy-last on top-down frame sets (eval.references.frame_references)
+    Metric(name="pixel_mse_copy_last", reference_of="pixel_mse", legend="copy last frame",
+           style=":", grey="0.75", copy_last=True),
     Metric(name="recall_lag", label="steps back to the recalled step (-1: none)"),
 ):
     register_metric(_m)
+
+# reference learners from the data alone (eval.references): on top-down raw sets in mse, on
+# top-down frame sets in pixel_mse and psnr; (name suffix, legend, line style, grey)
+_LEARNERS = (("ideal_w1", "ideal learner, memory 1", (0, (1, 1)), "0.65"),
+             ("ideal_w10", "ideal, memory 10", (0, (3, 1)), "0.5"),
+             ("ideal_w100", "ideal, memory 100", (0, (6, 2)), "0.35"),
+             ("ideal_all", "ideal, all memory", "-", "0.2"),
+             ("recall", "recall learner", "-.", "0.45"))
+for _of in ("mse", "pixel_mse", "psnr"):
+    _info = _REGISTRY[_of]
+    for _suffix, _legend, _style, _grey in _LEARNERS:
+        register_metric(Metric(name=f"{_of}_{_suffix}", reference_of=_of, legend=_legend,
+                               style=_style, grey=_grey, unit=_info.unit,
+                               higher_is_better=_info.higher_is_better))

@@ -18,6 +18,14 @@ Both are per target [N, T - 1], position p = 0..T-2 (0-based) predicting o_{p+1}
 ``evaluate`` writes at t = p + 1 beside ``mse_copy_last``; with them the target's recall lag
 (metric ``recall_lag``: t - s, -1 where no earlier step matches), from which
 ``data.revisits.recall_tag`` gives new / recent / old.
+
+On top-down frame sets (``--view topdown``) a frame is the same window drawn with one flat
+colour per cell (``envs.maze.topdown._patch``), so the same learners run on its cells
+(``frame_cells``) and score in the image model's frame units (``frame_references``): pixel MSE
+in [0, 1] (``pixel_mse_ideal_w<w>``, ``pixel_mse_recall``, ``pixel_mse_copy_last``: over a frame
+of equal-sized flat cells, the pixel MSE is the cells' MSE) and per-frame PSNR with the model's
+definition (``psnr_ideal_w<w>``, ``psnr_recall``: peak 1, MSE clamped at 1e-10, i.e. 100 dB for
+an exact frame).
 """
 
 from __future__ import annotations
@@ -29,11 +37,18 @@ from l2world.envs.maze.topdown import window_cells
 from l2world.eval.stats import mean_ci, per_env_mean
 
 MEMORIES = (1, 10, 100, None)  # w of the ideal map learner; None: everything seen
-RECALL, LAG = "mse_recall", "recall_lag"
+LAG = "recall_lag"
 
 
-def ideal_name(w: int | None) -> str:
-    return "mse_ideal_all" if w is None else f"mse_ideal_w{w}"
+def ideal_name(w: int | None, of: str = "mse") -> str:
+    return f"{of}_ideal_all" if w is None else f"{of}_ideal_w{w}"
+
+
+def recall_name(of: str = "mse") -> str:
+    return f"{of}_recall"
+
+
+RECALL = recall_name()
 
 
 def ideal_errors(obs: np.ndarray, pose: np.ndarray, window: int, scale: np.ndarray,
@@ -81,18 +96,54 @@ def recall_errors(obs: np.ndarray, lag: np.ndarray, scale: np.ndarray) -> np.nda
 
 
 def reference_errors(obs: np.ndarray, action: np.ndarray, pose: np.ndarray, window: int,
-                     scale: np.ndarray) -> dict[str, np.ndarray]:
+                     scale: np.ndarray, of: str = "mse") -> dict[str, np.ndarray]:
     """obs [N, T, D], action [N, T], pose [N, T, 3] -> {metric: [N, T - 1]}: every ideal
-    learner of MEMORIES, the recall learner, and ``recall_lag`` of each target (as float)."""
-    out: dict[str, list] = {ideal_name(w): [] for w in MEMORIES}
-    out[RECALL], out[LAG] = [], []
+    learner of MEMORIES, the recall learner (named as references of metric ``of``), and
+    ``recall_lag`` of each target (as float)."""
+    out: dict[str, list] = {ideal_name(w, of): [] for w in MEMORIES}
+    out[recall_name(of)], out[LAG] = [], []
     for o, a, q in zip(obs, action, pose):
         for w, err in ideal_errors(o, q, window, scale).items():
-            out[ideal_name(w)].append(err)
+            out[ideal_name(w, of)].append(err)
         lag = recall_lag(o, a)
-        out[RECALL].append(recall_errors(o, lag, scale))
+        out[recall_name(of)].append(recall_errors(o, lag, scale))
         out[LAG].append(lag[:-1].astype(np.float64))
     return {k: np.stack(v) for k, v in out.items()}
+
+
+def frame_cells(frames: np.ndarray, window: int) -> np.ndarray:
+    """uint8 top-down frames [N, T, R, R, 3] -> float64 [N, T, window^2 x 3] in [0, 1]: each
+    cell's colour, read at its patch's centre; a frame that is not flat per cell (another
+    renderer, a first-person frame) is refused."""
+    R = frames.shape[-2]
+    px = R // window
+    if px * window != R or frames.shape[-3] != R:
+        raise ValueError(f"frames of {frames.shape[-3]} x {R} pixels are not a {window} x "
+                         f"{window}-cell top-down window")
+    cells = frames[..., px // 2::px, px // 2::px, :]
+    if not np.array_equal(np.repeat(np.repeat(cells, px, -3), px, -2), frames):
+        raise ValueError("the frames are not one flat colour per cell: not top-down frames of "
+                         "this window (envs.maze.topdown)")
+    return cells.reshape(*frames.shape[:2], -1).astype(np.float64) / 255
+
+
+def psnr_of(mse: np.ndarray) -> np.ndarray:
+    """Per-frame PSNR (dB, peak 1) of a pixel MSE, as the models compute it (models/vae.py)."""
+    return 10 * np.log10(1.0 / np.maximum(mse, 1e-10))
+
+
+def frame_references(frames: np.ndarray, action: np.ndarray, pose: np.ndarray, window: int
+                     ) -> dict[str, np.ndarray]:
+    """uint8 top-down frames [N, T, R, R, 3], action [N, T], pose [N, T, 3] -> {metric:
+    [N, T - 1]}: the learners of ``reference_errors`` on the frames' cells, as pixel MSE and
+    PSNR, the data's copy-last in pixel MSE, and ``recall_lag`` (module docstring)."""
+    cells = frame_cells(frames, window)
+    out = reference_errors(cells, action, pose, window, np.ones(cells.shape[-1]), "pixel_mse")
+    out["pixel_mse_copy_last"] = ((cells[:, 1:] - cells[:, :-1]) ** 2).mean(-1)
+    learners = [ideal_name(w, "pixel_mse") for w in MEMORIES] + [recall_name("pixel_mse")]
+    for name in learners:
+        out["psnr" + name[len("pixel_mse"):]] = psnr_of(out[name])
+    return out
 
 
 def lag_of_rows(res: dict, rows: np.ndarray) -> np.ndarray:

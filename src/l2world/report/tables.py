@@ -13,7 +13,7 @@ import numpy as np
 
 from l2world.data.revisits import OLD_LAG, TAGS
 from l2world.eval.aggregate import env_of, groups, select
-from l2world.eval.references import LAG, RECALL, error_by_tag
+from l2world.eval.references import LAG, error_by_tag, recall_name
 from l2world.eval.stats import env_mean_ci
 
 SPLITS = ((True, "seen"), (False, "unseen"))
@@ -106,12 +106,16 @@ def paper_tables(res: dict, metric: str) -> list[str]:
 
 def recall_tag_section(res: dict, metric: str, t_min: int = 101) -> list[str]:
     """The model's error per recall tag (new / recent / old, ``data.revisits``) beside the
-    recall learner's, per (model, set) with ``recall_lag`` rows; [] where none has them."""
-    if metric != "mse" or not (res["metric"] == LAG).any():
+    recall learner's, per (model, set) with ``recall_lag`` rows; [] where none has them. An
+    error metric with a recall reference is split as it is (mse on raw sets); PSNR, not an
+    error, by the frame sets' pixel MSE."""
+    err = "pixel_mse" if metric == "psnr" else metric
+    present = set(res["metric"].tolist())
+    if LAG not in present or recall_name(err) not in present:
         return []
     rows = []
     for model, _, dataset in [key for key, _ in groups(res, LAG)]:
-        mine, ref = (error_by_tag(res, m, model, dataset, t_min) for m in (metric, RECALL))
+        mine, ref = (error_by_tag(res, m, model, dataset, t_min) for m in (err, recall_name(err)))
         if mine is None or ref is None:
             continue
         cell = [f"{mine[t]['fraction']:.0%}, {mine[t]['mean']:.3g} ± {mine[t]['ci']:.2g}, "
@@ -120,7 +124,8 @@ def recall_tag_section(res: dict, metric: str, t_min: int = 101) -> list[str]:
         rows.append(f"| {dataset} | {model} | " + " | ".join(cell) + f" | {ratio:.3g} |")
     if not rows:
         return []
-    return [f"## Error by recall tag (T >= {t_min})", "",
+    what = "" if err == "mse" else f" (`{err}`)"
+    return [f"## Error by recall tag (T >= {t_min}){what}", "",
           f"Each target o_(T+1) is tagged by the most recent earlier step with the same window "
           f"and action: none (new), within {OLD_LAG} steps (recent), more than {OLD_LAG} steps "
           "back (old); the recall learner predicts what followed that step (copy-last when "
