@@ -50,4 +50,5 @@ def test_lever_rows_build_each_recall_lever(monkeypatch):
     rows = bench_world_models(("maze-raw-cpu",), repeats=1, decode_steps=2)
     assert [r["model"] for r in rows] == [label for label, _, _ in wm.LEVER_ROWS]
     assert rows[3]["config"]["mixers"] == "ag" and rows[4]["registered_model"] == "transformer"
+    assert rows[-1]["config"]["n_slots"] == 256 and rows[-1]["params"] > rows[0]["params"]
     assert all(r["train_frames_per_s"] > 0 for r in rows)

@@ -44,7 +44,8 @@ LEVER_ROWS = (("l2world-raw", "l2world-raw", {}),
               ("transformer +short_conv", "transformer", {"short_conv": 4}),
               ("hybrid ag +lookup_init", "l2world-raw",
                {"mixers": "ag", "short_conv": 4, "rope": False, "lookup_init": True}),
-              ("+recall_head", "l2world-raw", {"recall_head": True}))
+              ("+recall_head", "l2world-raw", {"recall_head": True}),
+              ("+n_slots=256 (more state)", "l2world-raw", {"n_slots": 256}))
 ROWS = {"maze-raw-cpu": LEVER_ROWS}
 # the maze-cpu pipeline's VAE (train-vae --preset cpu32: Z = 128; docs/results.md)
 MAZE_VAE = VAEConfig(resolution=32, latent_dim=128, channels=(16, 32, 64), blocks_per_stage=1,
