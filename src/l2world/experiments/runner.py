@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
+import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,7 +112,10 @@ def run_stages(stages, jobs: int = 1, log=print, progress: bool = True,
     stages = list(stages)
     _checked(stages)
     q, running, values = _Queue(stages), {}, {}
-    pool = (ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"))
+    ctx = mp.get_context("spawn")
+    pids = ctx.SimpleQueue() if stop_workers else None  # each worker's pid, to stop it
+    pool = (ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_tell_pid if pids else None,
+                                initargs=(pids,) if pids else ())
             if jobs > 1 and any(not s.here for s in stages) else None)
     bar = StepBar(progress and pool is not None)
     try:
@@ -150,14 +155,28 @@ def run_stages(stages, jobs: int = 1, log=print, progress: bool = True,
                 q.finished.add(s.name)
                 log(f"{s.name}: done")
     except BaseException:
-        if stop_workers and pool is not None:
-            for proc in list((getattr(pool, "_processes", None) or {}).values()):
-                proc.terminate()  # no public way before Python 3.14 (terminate_workers)
+        if pids is not None and pool is not None:
+            _terminate(pids)
         raise
     finally:
         bar.close()
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+
+
+def _tell_pid(pids) -> None:
+    """The pool's initializer: a worker puts its pid where the runner can stop it."""
+    pids.put(os.getpid())
+
+
+def _terminate(pids) -> None:
+    """SIGTERM every worker that has told its pid (the executor has no public way to stop its
+    workers before Python 3.14's terminate_workers); the pool then sees them gone."""
+    while not pids.empty():
+        try:
+            os.kill(pids.get(), signal.SIGTERM)
+        except ProcessLookupError:  # already ended
+            pass
 
 
 def last_step(run_dir: Path) -> int:
