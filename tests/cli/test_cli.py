@@ -154,6 +154,7 @@ def bench_train_json(tmp_path, capsys, *extra):
     return r
 
 
+@pytest.mark.slow  # a CLI bench run, 4 s: make test runs it, test-fast leaves it out
 def test_bench_train_eager_only(tmp_path, capsys):
     assert "compile" not in bench_train_json(tmp_path, capsys, "--no-compile")
 
