@@ -44,6 +44,8 @@ declare -A RUNGS=(
   [transformer]="short_conv=4"                                   # --model transformer
   [recall]="recall_head=true"                                    # today's GSA + the recall head
   [state]="n_slots=256"                                          # more state: 4x the GSA slots
+  [heads]="n_heads=8"                                            # more heads: 8 of size 16 (same state)
+  [width]="d_model=256"                                          # wider: head size 64, 2x the state
   [recall-short]="recall_head=true batch_size=160"  # the same on the short set (100-step trajectories)
   [base-goto]=""                                    # today's L2World on the go-to-random-point set
   [recall-goto]="recall_head=true"                  # the recall head on it
