@@ -9,6 +9,7 @@ step, over targets t >= 101, per env first then over envs (95 % CI):
   restart100_cost      (mse restarted 100 back - mse) / mse, paired on the control's positions
   old_over_new         error on recallable-old targets / on new ones (<= 0.5: recall)
   gain_captured        (mse@w100 - mse) / (ideal w=100 - ideal all): the long-memory gain taken
+``paired(A_FILES, B_FILES)``: B's mse minus A's, paired per env (two runs on one set).
 
     python benchmark/maze_memory_track.py RUN DATASET RESULTS [--watch SECONDS] [--every N]
 """
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from l2world.eval.control import horizon_control
-from l2world.eval.findings import _env_means, _ratio
+from l2world.eval.findings import _env_means, _paired, _ratio
 from l2world.eval.references import error_by_tag, ideal_name
 from l2world.eval.results import read_results
 
@@ -62,6 +63,17 @@ def summary(files: list[Path]) -> dict:
         out["old_over_new"] = _ratio(tags["old"]["per_env"], tags["new"]["per_env"])
         out["mse_by_tag"] = {k: v["mean"] for k, v in tags.items()}
     return out
+
+
+def paired(files_a: list[Path], files_b: list[Path]) -> tuple[float, float, int] | None:
+    """Run B's MSE minus run A's over targets t >= 101, per env, paired on the envs both were
+    evaluated on: (mean, 95 % CI, envs); > 0: A is better (the demo's "many (long) better than
+    short" with A = many, B = short)."""
+    def means(files):
+        res = read_results(files)
+        return _env_means(res, res["model"][0], res["dataset"][0], "mse", LATE,
+                          int(res["t"].max()))
+    return _paired(means(files_a), means(files_b), -1.0)
 
 
 def _mean_ci(d: dict) -> tuple[float, float]:
