@@ -45,6 +45,8 @@ LEVER_ROWS = (("l2world-raw", "l2world-raw", {}),
               ("hybrid ag +lookup_init", "l2world-raw",
                {"mixers": "ag", "short_conv": 4, "rope": False, "lookup_init": True}),
               ("+recall_head", "l2world-raw", {"recall_head": True}),
+              ("+n_heads=8 (heads of 16)", "l2world-raw", {"n_heads": 8}),
+              ("+d_model=256 (heads of 64)", "l2world-raw", {"d_model": 256}),
               ("+n_slots=256 (more state)", "l2world-raw", {"n_slots": 256}))
 ROWS = {"maze-raw-cpu": LEVER_ROWS}
 # the maze-cpu pipeline's VAE (train-vae --preset cpu32: Z = 128; docs/results.md)
